@@ -1,0 +1,59 @@
+"""Perturbed normals of the displaced surface p' = p + d n.
+
+With P_u = p_u + d_u n + d n_u and P_v = p_v + d_v n + d n_v the exact normal is P_u x P_v.
+Dropping the d n_u, d n_v terms (Blinn's tangent-plane approximation) and expanding:
+
+    (p_u + d_u n) x (p_v + d_v n) = p_u x p_v + d_u (n x p_v) + d_v (p_u x n)      [n x n = 0]
+                                  = N + d_u (n x p_v) - d_v (n x p_u)
+
+The lecture prints ``N + d_u (n x p_v) + d_v (n x p_u)``: its second term has the wrong sign,
+kept here as the ``lecture`` model so that the error can be measured. ``s`` (the surface's
+orientation) makes every model point outwards.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+
+from ._errors import BumpfitError
+
+MODELS = ("exact", "tangent", "lecture")
+
+# Below this squared length (relative to |p_u||p_v|) the perturbed normal is degenerate, e.g. at
+# a sphere pole where p_u = 0; the unperturbed normal is used there instead.
+_DEGENERATE = 1e-12
+
+
+def unnormalized_normal(model: str, sp, d, d_u, d_v, orientation: float):
+    """The perturbed normal before normalisation, in world space."""
+    n, p_u, p_v = sp.n, sp.p_u, sp.p_v
+    if model == "exact":
+        P_u = p_u + d_u * n + d * sp.n_u                  # exact tangents of p + d n
+        P_v = p_v + d_v * n + d * sp.n_v
+        return orientation * dr.cross(P_u, P_v)
+    N = orientation * dr.cross(p_u, p_v)                  # unperturbed, outward, |N| = |p_u x p_v|
+    if model == "tangent":                                # Blinn, correctly signed
+        return N + orientation * (d_u * dr.cross(n, p_v) - d_v * dr.cross(n, p_u))
+    if model == "lecture":                                # as printed: + d_v (n x p_u)
+        return N + orientation * (d_u * dr.cross(n, p_v) + d_v * dr.cross(n, p_u))
+    raise BumpfitError(f"unknown normal model {model!r}; choose from {', '.join(MODELS)}")
+
+
+def perturbed_normal(model: str, sp, d, d_u, d_v, orientation: float, normalizer=None):
+    """Unit perturbed normal and a mask of points where it turned past 90 degrees from n.
+
+    normalizer: None for exact normalisation, or a :class:`NormalizationCubeMap` (the lecture's
+    lookup table). Degenerate points (poles) fall back to the unperturbed normal.
+    """
+    raw = unnormalized_normal(model, sp, d, d_u, d_v, orientation)
+    # scale-aware fallback test: compare against |p_u x p_v| + a tiny floor for the poles
+    ref_len2 = dr.squared_norm(dr.cross(sp.p_u, sp.p_v))
+    len2 = dr.squared_norm(raw)
+    degenerate = ~(len2 > _DEGENERATE * (ref_len2 + 1e-20))
+    if normalizer is None:
+        unit = raw * dr.rsqrt(dr.select(degenerate, 1.0, len2))
+    else:
+        unit = normalizer.lookup(dr.select(degenerate, sp.n, raw))
+    unit = dr.select(degenerate, sp.n, unit)
+    flipped = dr.dot(unit, sp.n) <= 0
+    return unit, flipped
