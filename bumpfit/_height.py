@@ -216,3 +216,55 @@ def orange_peel(height: int = 64, width: int = 128, seed: int = 0, pits: int | N
         d -= 1.5 * np.exp(-(theta / 0.25) ** 2)
     d -= d.max()
     return d / max(-d.min(), 1e-12)
+
+
+_PROCEDURAL = {}
+
+
+def _procedural(fn):
+    _PROCEDURAL[fn.__name__] = fn
+    return fn
+
+
+@_procedural
+def orange(height=64, width=128, seed=0):
+    return orange_peel(int(height), int(width), int(seed))
+
+
+@_procedural
+def sine(height=64, width=128, k_u=8.0, k_v=0.0):
+    v = (np.arange(int(height)) + 0.5) / int(height)
+    u = (np.arange(int(width)) + 0.5) / int(width)
+    return np.sin(2 * np.pi * float(k_u) * u)[None, :] * np.cos(np.pi * float(k_v) * v)[:, None]
+
+
+@_procedural
+def wave(height=64, width=64, xs=20.0, zs=20.0, t=0.0):
+    v = (np.arange(int(height)) + 0.5) / int(height)
+    u = (np.arange(int(width)) + 0.5) / int(width)
+    return np.sin(float(t) + float(xs) * u)[None, :] + np.sin(float(t) + float(zs) * v)[:, None]
+
+
+@_procedural
+def dimples(height=64, width=64, seed=0):
+    return orange_peel(int(height), int(width), int(seed), sphere=False, pit_radius=0.08)
+
+
+def procedural_height(spec: str) -> np.ndarray:
+    """A sampled height array from a spec such as ``orange(seed=3, height=64, width=128)``.
+    Known generators: orange, sine, wave (the lecture's wave shader), dimples (flat peel)."""
+    spec = spec.strip()
+    name, _, rest = spec.partition("(")
+    name = name.strip()
+    if name not in _PROCEDURAL or (rest and not rest.endswith(")")):
+        raise BumpfitError(f"unknown procedural height {spec!r}; known: {', '.join(sorted(_PROCEDURAL))}")
+    kwargs = {}
+    for item in filter(None, (s.strip() for s in rest[:-1].split(","))):
+        key, eq, value = item.partition("=")
+        if not eq:
+            raise BumpfitError(f"procedural height arguments are key=value, got {item!r}")
+        kwargs[key.strip()] = value.strip()
+    try:
+        return _PROCEDURAL[name](**kwargs)
+    except (TypeError, ValueError) as e:
+        raise BumpfitError(f"bad arguments in procedural height {spec!r}: {e}") from None

@@ -24,6 +24,9 @@ def atomic_path(path, suffix=None):
     suffix = suffix or path.suffix
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
     os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)      # mkstemp's 0600 would surprise users
     try:
         yield tmp
         os.replace(tmp, path)

@@ -23,7 +23,7 @@ _registered = []
 
 def _plugin_class():
     import mitsuba as mi
-    from ._height import HeightField
+    from ._height import HeightField, procedural_height
     from ._normals import perturbed_normal
     from ._shader import brdf_cos
     from ._environment import reflect
@@ -46,16 +46,20 @@ def _plugin_class():
             self.kr = props.get("kr", 0.0)
             self.shape = None
             self.height = None
-            if props.has_property("height"):
-                tex = props.get("height")
-                data = mi.traverse(tex)["data"]
-                self.shape = (data.shape[0], data.shape[1])
-                self.height = mi.Float(dr.ravel(data) if data.shape[2] == 1 else data.array[::data.shape[2]])
+            if props.has_property("height"):          # a nested bitmap texture
+                data = np.array(mi.traverse(props.get("height"))["data"])
+                self._set_height(data[..., 0])
+            elif props.has_property("procedural"):    # e.g. "orange(seed=0)": made by code
+                self._set_height(procedural_height(props.get("procedural")))
             smooth = mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.FrontSide
             if self.ks > 0:
                 smooth |= mi.BSDFFlags.GlossyReflection
             self.m_components = [smooth] + ([mi.BSDFFlags.DeltaReflection | mi.BSDFFlags.FrontSide] if self.kr > 0 else [])
             self.m_flags = smooth | (self.m_components[1] if self.kr > 0 else 0)
+
+        def _set_height(self, array):
+            self.shape = array.shape
+            self.height = mi.Float(np.ascontiguousarray(array, dtype=np.float32).ravel())
 
         def _normal(self, si):
             """World-space perturbed normal and the reference (unbumped) normal."""

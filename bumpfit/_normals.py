@@ -22,6 +22,7 @@ MODELS = ("exact", "tangent", "lecture")
 # Below this squared length (relative to |p_u||p_v|) the perturbed normal is degenerate, e.g. at
 # a sphere pole where p_u = 0; the unperturbed normal is used there instead.
 _DEGENERATE = 1e-12
+_POLE = 1e-8           # |p_u|^2 / |p_v|^2 below this counts as the pole (theta < ~5e-5 rad)
 
 
 def unnormalized_normal(model: str, sp, d, d_u, d_v, orientation: float):
@@ -45,6 +46,12 @@ def perturbed_normal(model: str, sp, d, d_u, d_v, orientation: float, normalizer
     normalizer: None for exact normalisation, or a :class:`NormalizationCubeMap` (the lecture's
     lookup table). Degenerate points (poles) fall back to the unperturbed normal.
     """
+    # At a pole p_u -> 0 while a sampled height's d_u need not (row 0 of a lat-long grid spans
+    # every phi), so d_u n would tip the normal into the tangent plane. The u-derivative means
+    # nothing there: drop it within float precision of the pole, leaving a degenerate normal
+    # that falls back to n below.
+    at_pole = dr.squared_norm(sp.p_u) < _POLE * dr.squared_norm(sp.p_v)
+    d_u = dr.select(at_pole, 0.0, d_u)
     raw = unnormalized_normal(model, sp, d, d_u, d_v, orientation)
     # scale-aware fallback test: compare against |p_u x p_v| + a tiny floor for the poles
     ref_len2 = dr.squared_norm(dr.cross(sp.p_u, sp.p_v))

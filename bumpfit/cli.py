@@ -1,0 +1,146 @@
+"""The ``bumpfit`` command line. Every user-fixable problem ends as one line on stderr and exit
+status 2; nothing a user already has is overwritten without --force."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+from ._errors import BumpfitError
+
+NORMAL_MODELS = ("exact", "tangent", "lecture", "mitsuba")
+SCHEMES = ("backward", "central", "bilinear", "bicubic")
+
+
+def _positive_int(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {v}")
+    return v
+
+
+def _finite_float(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return v
+
+
+def _add_device_options(p):
+    p.add_argument("--device", choices=("cpu", "gpu", "auto"), default="cpu",
+                   help="cpu: Dr.Jit's LLVM backend (default); gpu: CUDA (cuda_ad_rgb); auto: GPU when present")
+    p.add_argument("--threads", type=_positive_int, default=None, help="CPU worker threads (default: all cores)")
+
+
+def _check_output(path: Path, force: bool):
+    if path.exists() and not force:
+        raise BumpfitError(f"{path} exists; pass --force to overwrite it")
+    if not path.parent.is_dir():
+        raise BumpfitError(f"the output folder {path.parent} does not exist")
+
+
+def cmd_render(args):
+    from ._backend import init
+    out = Path(args.out)
+    if out.suffix.lower() != ".exr":
+        raise BumpfitError(f"--out must name an .exr file, got {out}")
+    preview = out.with_suffix(".png")
+    for p in (out, preview):
+        _check_output(p, args.force)
+    init(args.device, args.threads)
+    from ._io import write_exr, write_png
+    from ._ops import check_finite, rotate_lights, with_resolution
+    from ._render import render_scene
+    from ._xml import load_scene
+    scene, settings = load_scene(args.scene)
+    if args.res:
+        scene = with_resolution(scene, *args.res)
+    if args.light_angle is not None:
+        scene = rotate_lights(scene, args.light_angle)
+    model = args.normal_model or settings["normal_model"]
+    scheme = args.scheme or settings["scheme"]
+    image = render_scene(scene, backend=args.backend, normal_model=model, scheme=scheme, spp=args.spp,
+                         seed=args.seed, normalization=args.normalization)
+    check_finite(image)
+    write_exr(out, image)
+    write_png(preview, image, exposure=args.exposure)
+    print(f"wrote {out} and {preview} ({scene.camera.width} x {scene.camera.height}, {args.backend}, "
+          f"normal model {model}, scheme {scheme})")
+
+
+def cmd_envmap(args):
+    from ._environment import default_environment
+    from ._io import write_exr, write_png
+    out = Path(args.out)
+    _check_output(out, args.force)
+    img = default_environment(args.res[1], args.res[0])
+    write_exr(out, img)
+    print(f"wrote {out} ({args.res[0]} x {args.res[1]} lat-long, linear RGB)")
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(
+        prog="bumpfit", description="A differentiable renderer for fitting bump maps (Blinn's method, measured).")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    r = sub.add_parser("render", help="render a scene XML to EXR (plus a PNG preview)",
+                       description="Render a scene from scenes/ (Mitsuba XML) with the shader or Mitsuba.")
+    r.add_argument("scene", help="scene XML file, e.g. scenes/orange.xml")
+    r.add_argument("--out", required=True, help="output .exr path; a tone-mapped .png preview is written beside it")
+    r.add_argument("--backend", choices=("shader", "mitsuba"), default="shader",
+                   help="shader: deterministic Dr.Jit shader, no cast shadows, environment as mirror reflection "
+                        "(default); mitsuba: Mitsuba 3 integrators with bumpfit's BSDF plugin")
+    r.add_argument("--normal-model", choices=NORMAL_MODELS, default=None,
+                   help="exact: p'_u x p'_v; tangent: Blinn's approximation; lecture: the lecture's sign-flipped "
+                        "formula; mitsuba: Mitsuba's built-in bumpmap (mitsuba backend only). Default: the scene's")
+    r.add_argument("--scheme", choices=SCHEMES, default=None,
+                   help="height-derivative scheme (default: the scene's)")
+    r.add_argument("--normalization", default="exact",
+                   help="'exact' (normalize) or 'cubemap:RES' (the lecture's normalization cube map; shader only)")
+    r.add_argument("--light-angle", type=_finite_float, default=None, metavar="DEG",
+                   help="rotate the scene's lights by DEG degrees about the y (stem) axis")
+    r.add_argument("--res", type=_positive_int, nargs=2, metavar=("W", "H"), help="image size in pixels")
+    r.add_argument("--spp", type=_positive_int, default=16,
+                   help="samples per pixel (Mitsuba: random; shader: a ceil(sqrt) x ceil(sqrt) grid); default 16")
+    r.add_argument("--seed", type=int, default=0, help="Mitsuba's sampler seed")
+    r.add_argument("--exposure", type=_finite_float, default=1.0, help="preview PNG exposure multiplier")
+    r.add_argument("--force", action="store_true", help="overwrite existing output files")
+    _add_device_options(r)
+    r.set_defaults(func=cmd_render)
+
+    e = sub.add_parser("envmap", help="write the embedded default environment as a lat-long EXR")
+    e.add_argument("--out", required=True, help="output .exr path")
+    e.add_argument("--res", type=_positive_int, nargs=2, default=(256, 128), metavar=("W", "H"))
+    e.add_argument("--force", action="store_true")
+    e.set_defaults(func=cmd_envmap)
+
+    from . import _cli_fit
+    _cli_fit.add_commands(sub, _add_device_options, _positive_int, _finite_float)
+    return parser
+
+
+def main(argv=None):
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        args.func(args)
+    except BumpfitError as e:
+        print(f"bumpfit: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("bumpfit: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
