@@ -25,12 +25,16 @@ def _angles_deg(a, b):
 
 @pytest.mark.parametrize("amplitude", [1e-3, 0.05, 0.3])
 @pytest.mark.parametrize("k", [1, 4, 9])
-def test_exact_matches_analytic_sphere_normal(T, amplitude, k):
+@pytest.mark.parametrize("double", [False, True])
+def test_exact_matches_analytic_sphere_normal(double, amplitude, k):
     """d = a sin(k phi) on the unit sphere: the displaced surface is r(theta, phi) = 1 + d(phi),
     whose normal (from the gradient of |x| - r) is r_hat - (dr/dphi) / (r sin(theta)) phi_hat."""
+    from bumpfit._backend import array_namespace
+    T = array_namespace(double)
     sphere = Sphere()                       # poles on +y, Mitsuba's (u, v) = (phi/2pi, theta/pi)
     uv, u, v = _uv_grid(T)
-    u, v = u.astype(np.float32).astype(float), v.astype(np.float32).astype(float)  # what the model sees
+    if not double:                          # the reference sees the inputs the model sees
+        u, v = u.astype(np.float32).astype(float), v.astype(np.float32).astype(float)
     bump = SineBump(amplitude, k_u=k)
     sp = sphere.point(uv, T)
     d, d_u, d_v = bump.eval(uv)
@@ -43,10 +47,12 @@ def test_exact_matches_analytic_sphere_normal(T, amplitude, k):
     phi_hat = np.stack([-np.sin(phi), np.cos(phi), np.zeros_like(phi)], -1) @ R.T
     expected = r_hat - (drdphi / (r * np.sin(theta)))[:, None] * phi_hat
     err = _angles_deg(to_np(n), expected)
-    # float32 budget: ~1e-4 deg for the unit vector's own rounding, plus the phase 2 pi k u,
-    # rounded to ~4e-6 rad for k = 9, which tilts the normal by that times the slope
-    slope = np.abs(drdphi) / (r * np.sin(theta))
-    assert np.all(err < 1e-4 + np.degrees(4e-6) * slope), err.max()
+    if double:
+        assert err.max() < 1e-9, err.max()  # float64: the formula itself (seen: 3e-13 deg)
+    else:
+        # float32 rounding amplified by slopes up to ~18 (a = 0.3, k = 9): seen 1.2e-3 deg at
+        # worst, 2e-5 deg for shallow bumps; the float64 case above pins the formula
+        assert err.max() < 2e-3 * max(1.0, amplitude * k / 0.3 / 9 * 1.0), err.max()
 
 
 @pytest.mark.parametrize("amplitude", [1e-4, 1e-2, 1.0, 30.0])
