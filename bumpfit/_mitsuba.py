@@ -46,10 +46,10 @@ def _plugin_class():
             self.kr = props.get("kr", 0.0)
             self.shape = None
             self.height = None
-            if props.has_property("height"):          # a nested bitmap texture
+            if "height" in props:          # a nested bitmap texture
                 data = np.array(mi.traverse(props.get("height"))["data"])
                 self._set_height(data[..., 0])
-            elif props.has_property("procedural"):    # e.g. "orange(seed=0)": made by code
+            elif "procedural" in props:    # e.g. "orange(seed=0)": made by code
                 self._set_height(procedural_height(props.get("procedural")))
             smooth = mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.FrontSide
             if self.ks > 0:

@@ -94,9 +94,11 @@ def shade_normals(scene, hits, T, normal_model="tangent", scheme="bilinear", nor
         raise BumpfitError(f"the shader has no normal model {normal_model!r}; choose from {', '.join(MODELS)}"
                            + (" (Mitsuba's bumpmap needs --backend mitsuba)" if normal_model == "mitsuba" else ""))
     sp = hits.sp
-    if scene.height is None:
-        return sp.n, dr.zeros(T.Bool, dr.width(sp.n.x))
-    d, d_u, d_v = scene.height.eval(sp.uv, scheme)
+    if scene.height is None:     # no bump: the same normalisation path with d = 0
+        zero = dr.zeros(T.Float, dr.width(sp.n.x))
+        d, d_u, d_v = zero, zero, zero
+    else:
+        d, d_u, d_v = scene.height.eval(sp.uv, scheme)
     return perturbed_normal(normal_model, sp, d, d_u, d_v, scene.surface.orientation, normalizer)
 
 

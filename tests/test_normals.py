@@ -52,7 +52,7 @@ def test_exact_matches_analytic_sphere_normal(double, amplitude, k):
     else:
         # float32 rounding amplified by slopes up to ~18 (a = 0.3, k = 9): seen 1.2e-3 deg at
         # worst, 2e-5 deg for shallow bumps; the float64 case above pins the formula
-        assert err.max() < 2e-3 * max(1.0, amplitude * k / 0.3 / 9 * 1.0), err.max()
+        assert err.max() < 2e-3, err.max()
 
 
 @pytest.mark.parametrize("amplitude", [1e-4, 1e-2, 1.0, 30.0])
