@@ -1,5 +1,115 @@
-"""CLI commands for fitting (added by the fit module)."""
+"""CLI commands that fit: ``fit`` and ``demo`` (and ``render --lights`` targets)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ._errors import BumpfitError
+
+
+def add_fit_options(p, positive_int, finite_float, iterations):
+    from ._fit import FitConfig
+    d = FitConfig()
+    p.add_argument("--optimizer", choices=("adam", "lbfgs", "ncg"), default=d.optimizer,
+                   help=f"adam: Dr.Jit's Adam; lbfgs / ncg: optimistix through the JAX bridge (default {d.optimizer})")
+    p.add_argument("--iterations", type=positive_int, default=iterations,
+                   help=f"loss-and-gradient evaluations over all stages (default {iterations})")
+    p.add_argument("--schedule", default=None,
+                   help="height-map resolutions, coarse to fine, as HxW,HxW,... (default: 1/4, 1/2, 1 of the target's)")
+    p.add_argument("--lr", type=finite_float, default=d.lr, help=f"Adam step in units of the height scale (default {d.lr})")
+    p.add_argument("--smoothness", type=finite_float, default=d.smoothness,
+                   help=f"weight of the smoothness prior on D (default {d.smoothness})")
+    p.add_argument("--loss", choices=("l2", "l1", "huber"), default=d.loss, help="image loss (default l2)")
+    p.add_argument("--backend", choices=("shader", "mitsuba"), default=d.backend,
+                   help="shader: deterministic, fast (default); mitsuba: for targets with shadows or environment light")
+    p.add_argument("--normal-model", choices=("exact", "tangent", "lecture"), default=None,
+                   help="normal model of the fit (default: the targets')")
+    p.add_argument("--scheme", choices=("backward", "central", "bilinear", "bicubic"), default=None,
+                   help="height-derivative scheme (default: the targets')")
+    p.add_argument("--spp", type=positive_int, default=d.spp, help="Mitsuba backend samples per pixel")
+    p.add_argument("--checkpoint-every", type=positive_int, default=d.checkpoint_every,
+                   help=f"iterations between checkpoints (default {d.checkpoint_every})")
+
+
+def config_from_args(args, height_shape, normal_model, scheme):
+    from ._fit import FitConfig, parse_schedule
+    H, W = height_shape
+    schedule = parse_schedule(args.schedule) if args.schedule else \
+        tuple((max(1, H // f), max(1, W // f)) for f in (4, 2, 1))
+    return FitConfig(optimizer=args.optimizer, iterations=args.iterations, schedule=schedule, lr=args.lr,
+                     smoothness=args.smoothness, loss=args.loss, backend=args.backend,
+                     normal_model=args.normal_model or normal_model, scheme=args.scheme or scheme,
+                     spp=args.spp, checkpoint_every=args.checkpoint_every).validate()
+
+
+def run_fit(targets, cfg, out, resume, progress=True):
+    from dataclasses import replace
+    from ._fit import CHECKPOINT, fit, texel_normals
+    from ._outputs import write_fit_outputs
+    from ._backend import array_namespace
+    ckpt = Path(out) / CHECKPOINT
+    if resume and not ckpt.is_file():
+        raise BumpfitError(f"{out} has no {CHECKPOINT} to resume from")
+    try:
+        result = fit(targets.scene, targets.lights, targets.images, targets.height_scale, cfg,
+                     truth=targets.true_height, checkpoint=ckpt, resume=resume, progress=progress)
+    except KeyboardInterrupt:
+        raise BumpfitError(f"interrupted; the checkpoint is in {ckpt}: rerun with --resume to continue") from None
+    normals = texel_normals(targets.scene, result.height, cfg.normal_model, cfg.scheme, array_namespace())
+    written = write_fit_outputs(out, result, normals)
+    ckpt.unlink(missing_ok=True)     # finished: the outputs supersede the checkpoint
+    return result, written
+
+
+def cmd_fit(args):
+    from ._backend import init
+    from ._outputs import prepare_out_dir
+    from ._targets import load_targets
+    out = prepare_out_dir(args.out, args.force, args.resume)
+    init(args.device, args.threads)
+    targets = load_targets(args.targets)
+    cfg = config_from_args(args, targets.height_shape, targets.normal_model, targets.scheme)
+    result, written = run_fit(targets, cfg, out, args.resume)
+    _summary(result.metrics, out, written)
+
+
+def _summary(metrics, out, written):
+    def fmt(v):
+        return f"{v:.4g}" if isinstance(v, float) else str(v)
+    keys = ("height_rel_rmse", "normal_mae_deg", "observed_fraction", "final_loss", "iterations", "seconds",
+            "optimizer", "backend")
+    print("\n".join([f"  {k:18s} {fmt(metrics[k])}" for k in keys if k in metrics]))
+    if metrics.get("warning"):
+        print(f"  warning: {metrics['warning']}")
+    print(f"wrote to {out}/: " + ", ".join(written))
+
+
+def cmd_demo(args):
+    from ._demo import run_demo
+    run_demo(args)
 
 
 def add_commands(sub, add_device_options, positive_int, finite_float):
-    return None
+    f = sub.add_parser("fit", help="recover a height map from a targets folder",
+                       description="Fit d(u, v) to target images (a folder with manifest.json, as "
+                                   "`bumpfit render SCENE --lights N --out DIR` writes).")
+    f.add_argument("--targets", required=True, help="targets folder (images + manifest.json)")
+    f.add_argument("--out", required=True, help="output folder (must not exist, unless --force or --resume)")
+    add_fit_options(f, positive_int, finite_float, iterations=1500)
+    f.add_argument("--resume", action="store_true", help="continue an interrupted fit in --out from its checkpoint")
+    f.add_argument("--force", action="store_true", help="write into an existing output folder")
+    add_device_options(f)
+    f.set_defaults(func=cmd_fit)
+
+    d = sub.add_parser("demo", help="the orange-texture recovery demo (no files needed)",
+                       description="Render a procedural orange under a light circling it, recover its peel's "
+                                   "height map from flat, and report.")
+    d.add_argument("--out", default="bumpfit-demo", help="output folder (default ./bumpfit-demo)")
+    d.add_argument("--seed", type=int, default=0, help="seed of the procedural peel (default 0)")
+    d.add_argument("--envmap", default=None, help="a lat-long EXR environment (default: the embedded one)")
+    d.add_argument("--lights", type=positive_int, default=8, help="light positions around the fruit (default 8)")
+    d.add_argument("--quick", action="store_true", help="a small configuration (seconds; used by the tests)")
+    d.add_argument("--force", action="store_true", help="write into an existing output folder")
+    d.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_device_options(d)
+    d.set_defaults(func=cmd_demo)

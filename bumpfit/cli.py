@@ -48,6 +48,8 @@ def _check_output(path: Path, force: bool):
 
 
 def cmd_render(args):
+    if args.lights:
+        return cmd_render_targets(args)
     from ._backend import init
     out = Path(args.out)
     if out.suffix.lower() != ".exr":
@@ -76,6 +78,38 @@ def cmd_render(args):
           f"normal model {model}, scheme {scheme})")
 
 
+def cmd_render_targets(args):
+    """--lights N: a targets folder for `bumpfit fit` (images, manifest, true height)."""
+    from ._backend import init
+    from ._outputs import prepare_out_dir
+    out = prepare_out_dir(args.out, args.force, resume=False)
+    init(args.device, args.threads)
+    from ._ops import rotate_lights, with_resolution
+    from ._targets import write_targets
+    from ._xml import load_scene
+    from ._render import render_scene
+    from dataclasses import replace
+    scene, settings = load_scene(args.scene)
+    if args.res:
+        scene = with_resolution(scene, *args.res)
+    if not scene.lights or scene.height is None:
+        raise BumpfitError("--lights needs a scene with a light to rotate and a sampled height field")
+    model = args.normal_model or settings["normal_model"]
+    scheme = args.scheme or settings["scheme"]
+    start = args.light_angle or 0.0
+    angles = [start + 360.0 * k / args.lights for k in range(args.lights)]
+    lights, images = [], []
+    for a in angles:
+        lit = rotate_lights(replace(scene, lights=scene.lights[:1]), a)
+        images.append(render_scene(lit, backend=args.backend, normal_model=model, scheme=scheme, spp=args.spp,
+                                   seed=args.seed))
+        lights.append(lit.lights[0])
+    h = scene.height
+    write_targets(out, scene, lights, images, angles, h.shape, h.scale, model, scheme,
+                  true_height=h.numpy() * h.scale)
+    print(f"wrote {len(images)} targets, manifest.json and height_true.exr to {out}/")
+
+
 def cmd_envmap(args):
     from ._environment import default_environment
     from ._io import write_exr, write_png
@@ -95,7 +129,11 @@ def build_parser():
     r = sub.add_parser("render", help="render a scene XML to EXR (plus a PNG preview)",
                        description="Render a scene from scenes/ (Mitsuba XML) with the shader or Mitsuba.")
     r.add_argument("scene", help="scene XML file, e.g. scenes/orange.xml")
-    r.add_argument("--out", required=True, help="output .exr path; a tone-mapped .png preview is written beside it")
+    r.add_argument("--out", required=True, help="output .exr path (a tone-mapped .png preview is written beside "
+                                                "it), or with --lights a new folder of targets")
+    r.add_argument("--lights", type=_positive_int, default=None, metavar="N",
+                   help="write a targets folder for `bumpfit fit`: N images with the light rotated by 360/N "
+                        "degrees about the y axis, manifest.json and the true height")
     r.add_argument("--backend", choices=("shader", "mitsuba"), default="shader",
                    help="shader: deterministic Dr.Jit shader, no cast shadows, environment as mirror reflection "
                         "(default); mitsuba: Mitsuba 3 integrators with bumpfit's BSDF plugin")

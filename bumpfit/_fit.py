@@ -1,0 +1,361 @@
+"""The gradient loop: recover d(u, v) from images under a rotating light.
+
+Unknown: the height map D (in units of the nominal ``height_scale``), coarse to fine over a
+schedule of resolutions. Objective: image loss (L2, L1 or Huber) over every pixel of every
+target plus ``smoothness`` x mean squared texel difference of D. Gauge: a constant offset of
+D is invisible to the tangent model on any surface and to every model on the polygon, and all
+but invisible to the exact model on the sphere (through d n_u); after every step D is shifted so
+that its mean over observed texels is zero, and metrics compare heights after removing the
+mean difference over observed texels.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field, replace
+
+import drjit as dr
+import numpy as np
+
+from ._errors import BumpfitError
+from ._height import HeightField
+from ._observe import ObservePolicy, observed_mask
+from ._shader import render, shade_normals, trace
+
+OPTIMIZERS = ("adam", "lbfgs", "ncg")
+LOSSES = ("l2", "l1", "huber")
+
+
+@dataclass
+class FitConfig:
+    optimizer: str = "adam"
+    iterations: int = 300                 # total, split over the schedule's stages
+    schedule: tuple = ((16, 32), (32, 64), (64, 128))
+    lr: float = 0.05                      # Adam step, in units of height_scale
+    smoothness: float = 1e-6
+    loss: str = "l2"
+    huber_delta: float = 0.01
+    normal_model: str = "tangent"
+    scheme: str = "bilinear"
+    backend: str = "shader"
+    supersample: int = 1
+    spp: int = 4                          # Mitsuba backend samples per pixel
+    checkpoint_every: int = 25
+    observe: ObservePolicy = field(default_factory=ObservePolicy)
+
+    def validate(self):
+        if self.optimizer not in OPTIMIZERS:
+            raise BumpfitError(f"unknown optimizer {self.optimizer!r}; choose from {', '.join(OPTIMIZERS)}")
+        if self.loss not in LOSSES:
+            raise BumpfitError(f"unknown loss {self.loss!r}; choose from {', '.join(LOSSES)}")
+        if self.backend not in ("shader", "mitsuba"):
+            raise BumpfitError(f"unknown backend {self.backend!r}; choose shader or mitsuba")
+        if self.iterations < len(self.schedule):
+            raise BumpfitError(f"need at least one iteration per stage ({len(self.schedule)} stages)")
+        if not self.schedule or any(min(s) < 1 for s in self.schedule):
+            raise BumpfitError("the resolution schedule needs positive H x W entries")
+        if self.smoothness < 0 or (self.optimizer == "adam" and not self.lr > 0):
+            raise BumpfitError("smoothness must be >= 0 and lr > 0")
+        return self
+
+    def fingerprint(self) -> str:
+        return hashlib.sha256(json.dumps(asdict(self), sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+    def stage_iterations(self):
+        n = len(self.schedule)
+        base = [self.iterations // n] * n
+        base[-1] += self.iterations - sum(base)       # the finest stage takes the remainder
+        return base
+
+
+def parse_schedule(text: str):
+    """'16x32,32x64,64x128' -> ((16, 32), (32, 64), (64, 128)) as H x W."""
+    try:
+        stages = tuple(tuple(int(x) for x in s.lower().split("x")) for s in text.split(","))
+    except ValueError:
+        raise BumpfitError(f"a schedule is HxW[,HxW...], e.g. 16x32,64x128; got {text!r}") from None
+    if not stages or any(len(s) != 2 or min(s) < 1 for s in stages):
+        raise BumpfitError(f"a schedule is HxW[,HxW...] with positive sizes; got {text!r}")
+    return stages
+
+
+def resample(height: np.ndarray, shape, wrap_u: bool, T) -> np.ndarray:
+    """Bilinear resampling of a height array to ``shape`` (same texel-centre convention)."""
+    H, W = shape
+    v, u = np.meshgrid((np.arange(H) + 0.5) / H, (np.arange(W) + 0.5) / W, indexing="ij")
+    hf = HeightField(np.asarray(height, np.float64), wrap_u=wrap_u, T=T)
+    d, _, _ = hf.eval(T.Array2(T.Float(u.ravel()), T.Float(v.ravel())), "bilinear")
+    return np.array(d, dtype=np.float64).reshape(H, W)
+
+
+def _residual_loss(r, kind, delta):
+    if kind == "l2":
+        return r * r
+    if kind == "l1":
+        return dr.sqrt(r * r + 1e-12)
+    a = dr.abs(r)
+    return dr.select(a < delta, 0.5 * r * r / delta, a - 0.5 * delta)
+
+
+class ShaderProblem:
+    """Loss and gradient of the shader's images against the targets, for one resolution."""
+
+    def __init__(self, scene, lights, targets, height_scale, cfg: FitConfig, T):
+        self.scene, self.lights, self.cfg, self.T = scene, lights, cfg, T
+        self.height_scale = float(height_scale)
+        self.hits = trace(scene, T, cfg.supersample)
+        dr.eval(self.hits.hit, self.hits.d, self.hits.sp.p, self.hits.sp.p_u, self.hits.sp.p_v, self.hits.sp.n,
+                self.hits.sp.n_u, self.hits.sp.n_v, self.hits.sp.uv)
+        self.targets = [T.Array3(*(T.Float(np.ascontiguousarray(img[..., c]).ravel()) for c in range(3)))
+                        for img in targets]
+        self.n_values = len(targets) * targets[0].shape[0] * targets[0].shape[1] * 3
+        self.wrap_u = scene.surface.wrap_u
+
+    def height_field(self, values, shape):
+        return HeightField.from_values(values, shape, self.height_scale, self.wrap_u, T=self.T)
+
+    def render(self, values, shape):
+        scene = replace(self.scene, height=self.height_field(values, shape))
+        return render(scene, normal_model=self.cfg.normal_model, scheme=self.cfg.scheme, lights=self.lights,
+                      hits=self.hits, T=self.T)
+
+    def loss(self, values, shape):
+        total = 0.0
+        for img, tgt in zip(self.render(values, shape), self.targets):
+            r = img - tgt
+            for c in range(3):
+                total += dr.sum(_residual_loss(r[c], self.cfg.loss, self.cfg.huber_delta))
+        data = total / self.n_values
+        if self.cfg.smoothness:
+            du, dv = self.height_field(values, shape).derivative_buffers("backward")
+            data += self.cfg.smoothness * dr.mean(du * du + dv * dv)
+        return data
+
+    def to_numpy(self, image):
+        from ._shader import to_numpy
+        return to_numpy(image, self.scene.camera)
+
+    def value_and_grad(self, values_np, shape):
+        values = self.T.Float(np.asarray(values_np, np.float32).ravel())
+        dr.enable_grad(values)
+        loss = self.loss(values, shape)
+        dr.backward(loss)
+        return float(loss[0]), np.array(dr.grad(values), dtype=np.float64)
+
+
+@dataclass
+class FitResult:
+    height: np.ndarray            # world units, finest resolution
+    observed: np.ndarray          # bool mask
+    log: list                     # dict rows
+    metrics: dict
+    renders: list                 # (H, W, 3) fitted images
+
+
+def height_metrics(fit_world, true_world, observed, normal_fn=None):
+    """height_rel_rmse and the gauge-aligned error map over observed texels."""
+    if not observed.any():
+        return {"height_rel_rmse": None, "observed_fraction": 0.0}
+    diff = fit_world - true_world
+    diff = diff - diff[observed].mean()
+    spread = true_world[observed].std()
+    rel = float(np.sqrt(np.mean(diff[observed] ** 2)) / spread) if spread > 0 else None
+    return {"height_rel_rmse": rel, "observed_fraction": float(observed.mean())}
+
+
+def texel_normals(scene, height_world, model, scheme, T):
+    """Perturbed unit normals at texel centres, (H, W, 3)."""
+    H, W = height_world.shape
+    v, u = np.meshgrid((np.arange(H) + 0.5) / H, (np.arange(W) + 0.5) / W, indexing="ij")
+    uv = T.Array2(T.Float(u.ravel()), T.Float(v.ravel()))
+    from ._normals import perturbed_normal
+    sp = scene.surface.point(uv, T)
+    hf = HeightField(np.asarray(height_world, np.float64), wrap_u=scene.surface.wrap_u, T=T)
+    n, _ = perturbed_normal(model, sp, *hf.eval(uv, scheme), scene.surface.orientation)
+    return np.stack([np.array(c) for c in n], -1).reshape(H, W, 3)
+
+
+def normal_mae_deg(a, b, mask):
+    if not mask.any():
+        return None
+    cross = np.linalg.norm(np.cross(a, b), axis=-1)
+    ang = np.degrees(np.arctan2(cross, np.sum(a * b, -1)))
+    return float(ang[mask].mean())
+
+
+# --- the driver -------------------------------------------------------------------------------
+
+CHECKPOINT = "checkpoint.npz"
+
+
+def _save_checkpoint(path, cfg, stage, it, values, adam, log, elapsed):
+    from ._io import atomic_path
+    payload = {"fingerprint": np.array(cfg.fingerprint()), "stage": np.array(stage), "it": np.array(it),
+               "values": np.asarray(values, np.float32), "elapsed": np.array(elapsed),
+               "log": np.array(json.dumps(log))}
+    if adam is not None:
+        t, m, v = adam
+        payload.update(adam_t=np.array(t), adam_m=np.asarray(m, np.float32), adam_v=np.asarray(v, np.float32))
+    try:
+        with atomic_path(path, suffix=".npz") as tmp:
+            with open(tmp, "wb") as f:
+                np.savez(f, **payload)
+    except OSError as e:
+        raise BumpfitError(f"cannot write the checkpoint {path}: {e.strerror or e}") from None
+
+
+def load_checkpoint(path, cfg):
+    try:
+        with np.load(path) as z:
+            data = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as e:
+        raise BumpfitError(f"cannot read the checkpoint {path}: {e}") from None
+    if str(data["fingerprint"]) != cfg.fingerprint():
+        raise BumpfitError(f"{path} was written with different fit options; rerun with the same options to resume")
+    adam = None
+    if "adam_t" in data:
+        adam = (int(data["adam_t"]), data["adam_m"], data["adam_v"])
+    return {"stage": int(data["stage"]), "it": int(data["it"]), "values": data["values"], "adam": adam,
+            "log": json.loads(str(data["log"])), "elapsed": float(data["elapsed"])}
+
+
+def _adam_state(opt, T):
+    t, m, v, _ = opt.state["D"][3]
+    return int(t[0]) if dr.width(t) else int(t), np.array(m), np.array(v)
+
+
+def _restore_adam(opt, values, adam, T):
+    t, m, v = adam
+    # drjit 1.5's Adam keeps (value, promoted, lr, (t, m, v, v_max)) per parameter
+    value, promoted, lr, _ = opt.state["D"]
+    opt.state["D"] = (value, promoted, lr, (t, T.Float(m), T.Float(v), None))
+
+
+def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=None, progress=True,
+        checkpoint=None, resume=False):
+    """Recover the height map. ``truth`` (world units, any resolution) enables error metrics.
+
+    checkpoint: a path written every ``cfg.checkpoint_every`` iterations and on Ctrl-C;
+    resume: continue from it (same options required).
+    """
+    from tqdm.auto import tqdm
+    from ._backend import array_namespace
+    cfg.validate()
+    T = T or array_namespace()
+    if cfg.backend == "mitsuba":
+        from ._fit_mitsuba import MitsubaProblem
+        problem = MitsubaProblem(scene, lights, targets, height_scale, cfg, T)
+    else:
+        problem = ShaderProblem(scene, lights, targets, height_scale, cfg, T)
+    wrap_u = scene.surface.wrap_u
+    stage_iters = cfg.stage_iterations()
+    state = {"stage": 0, "it": 0, "values": None, "adam": None, "log": [], "elapsed": 0.0}
+    if resume:
+        state = load_checkpoint(checkpoint, cfg)
+    log = state["log"]
+    done = sum(stage_iters[:state["stage"]]) + state["it"]
+    bar = tqdm(total=cfg.iterations, initial=done, disable=not progress, desc="fit", unit="it",
+               dynamic_ncols=True, leave=True)
+    t_start = time.perf_counter() - state["elapsed"]
+    values = state["values"]
+    mask = None
+    try:
+        for s in range(state["stage"], len(cfg.schedule)):
+            shape = tuple(cfg.schedule[s])
+            mask, _ = observed_mask(problem.hits, lights, shape, wrap_u, cfg.observe, T)
+            truth_s = resample(truth, shape, wrap_u, T) if truth is not None else None
+            start_it = state["it"] if s == state["stage"] else 0
+            if values is None:
+                values = np.zeros(shape)
+            elif values.size != shape[0] * shape[1]:
+                prev = tuple(cfg.schedule[s - 1])
+                values = resample(values.reshape(prev), shape, wrap_u, T)
+            values = values.reshape(shape)
+
+            def record(it, loss, vals):
+                row = {"stage": s, "iteration": sum(stage_iters[:s]) + it + 1, "resolution": f"{shape[0]}x{shape[1]}",
+                       "seconds": time.perf_counter() - t_start, "loss": loss}
+                if truth_s is not None and ((it + 1) % 10 == 0 or it + 1 == stage_iters[s]):
+                    row.update(height_metrics(vals.reshape(shape) * height_scale, truth_s, mask))
+                log.append(row)
+                bar.set_postfix(res=row["resolution"], loss=f"{loss:.3e}", refresh=False)
+                bar.update(1)
+
+            if cfg.optimizer == "adam":
+                values = _run_adam(problem, cfg, values, shape, mask, start_it, stage_iters[s],
+                                   state["adam"] if s == state["stage"] else None, record,
+                                   lambda it, vals, adam: checkpoint and _save_checkpoint(
+                                       checkpoint, cfg, s, it, vals, adam, log, time.perf_counter() - t_start), T)
+            else:
+                values = _run_optimistix(problem, cfg, values, shape, mask, stage_iters[s], record)
+            state["adam"] = None
+            if checkpoint and s + 1 < len(cfg.schedule):
+                _save_checkpoint(checkpoint, cfg, s + 1, 0, values, None, log, time.perf_counter() - t_start)
+    finally:
+        bar.close()
+    shape = tuple(cfg.schedule[-1])
+    height = values.reshape(shape) * height_scale
+    renders = [problem.to_numpy(img) for img in problem.render(T.Float(values.ravel().astype(np.float32)), shape)]
+    metrics = {"final_loss": log[-1]["loss"] if log else None, "iterations": cfg.iterations,
+               "seconds": time.perf_counter() - t_start, "optimizer": cfg.optimizer, "backend": cfg.backend,
+               "observed_fraction": float(mask.mean()), "normal_model": cfg.normal_model, "scheme": cfg.scheme,
+               "resolution": f"{shape[0]}x{shape[1]}"}
+    if truth is not None:
+        truth_f = resample(truth, shape, wrap_u, T)
+        metrics.update(height_metrics(height, truth_f, mask))
+        metrics["normal_mae_deg"] = normal_mae_deg(
+            texel_normals(scene, height, cfg.normal_model, cfg.scheme, T),
+            texel_normals(scene, truth_f, cfg.normal_model, cfg.scheme, T), mask)
+    if not mask.any():
+        metrics["warning"] = "no texel is observed: the targets constrain nothing (check lights and camera)"
+    return FitResult(height=height, observed=mask, log=log, metrics=metrics, renders=renders)
+
+
+def _run_adam(problem, cfg, values, shape, mask, start_it, n_iters, adam, record, save, T):
+    mask_f = T.Float(mask.ravel().astype(np.float32))
+    count = max(float(mask.sum()), 1.0)
+    opt = dr.opt.Adam(lr=cfg.lr)
+    opt["D"] = T.Float(values.ravel().astype(np.float32))
+    if adam is not None:
+        _restore_adam(opt, values, adam, T)
+    it = start_it
+    try:
+        while it < n_iters:
+            D = opt["D"]
+            loss = problem.loss(D, shape)
+            dr.backward(loss)
+            opt.step()
+            D = opt["D"]
+            opt["D"] = D - dr.sum(D * mask_f) / count          # the gauge: zero mean where observed
+            dr.eval(opt["D"])
+            vals = np.array(opt["D"], dtype=np.float64)
+            record(it, float(loss[0]), vals)
+            it += 1
+            if cfg.checkpoint_every and it % cfg.checkpoint_every == 0 and it < n_iters:
+                save(it, vals, _adam_state(opt, T))
+    except KeyboardInterrupt:
+        save(it, np.array(opt["D"], dtype=np.float64), _adam_state(opt, T))
+        raise
+    return np.array(opt["D"], dtype=np.float64).reshape(shape)
+
+
+def _run_optimistix(problem, cfg, values, shape, mask, n_iters, record):
+    from ._jax_bridge import minimise
+    evals = {"n": 0, "last": None}
+    m = mask.ravel()
+    count = max(float(m.sum()), 1.0)
+
+    def value_and_grad(x):
+        x = x - (x * m).sum() / count if m.any() else x     # evaluate in the fixed gauge
+        loss, g = problem.value_and_grad(x, shape)
+        evals["last"] = x
+        if evals["n"] < n_iters:          # an iteration = one loss-and-gradient evaluation
+            record(evals["n"], loss, x)
+        evals["n"] += 1
+        return loss, g
+    x, _ = minimise(value_and_grad, values.ravel(), cfg.optimizer, max_steps=n_iters)
+    x = x - (x * m).sum() / count if m.any() else x
+    return x.reshape(shape)
