@@ -26,6 +26,8 @@ def add_fit_options(p, positive_int, finite_float, iterations):
                    help="normal model of the fit (default: the targets')")
     p.add_argument("--scheme", choices=("backward", "central", "bilinear", "bicubic"), default=None,
                    help="height-derivative scheme (default: the targets')")
+    p.add_argument("--levels", type=positive_int, default=d.levels,
+                   help=f"pyramid levels of the height parametrisation; 1 = plain texels (default {d.levels})")
     p.add_argument("--spp", type=positive_int, default=d.spp, help="Mitsuba backend samples per pixel")
     p.add_argument("--checkpoint-every", type=positive_int, default=d.checkpoint_every,
                    help=f"iterations between checkpoints (default {d.checkpoint_every})")
@@ -39,7 +41,7 @@ def config_from_args(args, height_shape, normal_model, scheme):
     return FitConfig(optimizer=args.optimizer, iterations=args.iterations, schedule=schedule, lr=args.lr,
                      smoothness=args.smoothness, loss=args.loss, backend=args.backend,
                      normal_model=args.normal_model or normal_model, scheme=args.scheme or scheme,
-                     spp=args.spp, checkpoint_every=args.checkpoint_every).validate()
+                     spp=args.spp, checkpoint_every=args.checkpoint_every, levels=args.levels).validate()
 
 
 def run_fit(targets, cfg, out, resume, progress=True):

@@ -35,6 +35,8 @@ class FitConfig:
     iterations: int = 300                 # total, split over the schedule's stages
     schedule: tuple = ((16, 32), (32, 64), (64, 128))
     lr: float = 0.05                      # Adam step, in units of height_scale
+    lr_decay: bool = False
+    levels: int = 4                       # pyramid levels of the height parametrisation (1: plain texels)
     smoothness: float = 1e-6
     loss: str = "l2"
     huber_delta: float = 0.01
@@ -55,6 +57,8 @@ class FitConfig:
             raise BumpfitError(f"unknown backend {self.backend!r}; choose shader or mitsuba")
         if self.iterations < len(self.schedule):
             raise BumpfitError(f"need at least one iteration per stage ({len(self.schedule)} stages)")
+        if self.levels < 1:
+            raise BumpfitError("levels must be at least 1")
         if not self.schedule or any(min(s) < 1 for s in self.schedule):
             raise BumpfitError("the resolution schedule needs positive H x W entries")
         if self.smoothness < 0 or (self.optimizer == "adam" and not self.lr > 0):
@@ -98,6 +102,52 @@ def _residual_loss(r, kind, delta):
         return dr.sqrt(r * r + 1e-12)
     a = dr.abs(r)
     return dr.select(a < delta, 0.5 * r * r / delta, a - 0.5 * delta)
+
+
+class Pyramid:
+    """Height as a sum of bilinearly upsampled grids at 1, 1/2, 1/4, ... resolution.
+
+    Image losses constrain slopes, so the low-frequency part of the height is what gradient
+    descent on texels learns slowest; in this parametrisation a coarse coefficient moves a whole
+    region at once, and every level converges at a similar rate. The gauge is applied to the
+    composed height: its mean over observed texels is zero.
+    """
+
+    def __init__(self, shape, levels, wrap_u, mask, T):
+        H, W = shape
+        self.shape, self.wrap_u, self.T = tuple(shape), wrap_u, T
+        self.shapes = []
+        for level in range(levels):
+            s = (max(1, H >> level), max(1, W >> level))
+            if s in self.shapes:
+                break
+            self.shapes.append(s)
+        self.offsets = np.cumsum([0] + [h * w for h, w in self.shapes]).tolist()
+        v, u = np.meshgrid((np.arange(H) + 0.5) / H, (np.arange(W) + 0.5) / W, indexing="ij")
+        self.uv = T.Array2(T.Float(u.ravel()), T.Float(v.ravel()))
+        self.mask = T.Float(mask.ravel().astype(np.float32))
+        self.count = max(float(mask.sum()), 1.0)
+
+    @property
+    def size(self):
+        return self.offsets[-1]
+
+    def initial(self, height: np.ndarray) -> np.ndarray:
+        """Coefficients whose composition is ``height`` (all of it in the finest level)."""
+        x = np.zeros(self.size)
+        x[:self.offsets[1]] = np.asarray(height, float).ravel()
+        return x
+
+    def compose(self, coeffs):
+        T = self.T
+        D = 0.0
+        for k, shape in enumerate(self.shapes):
+            part = dr.gather(T.Float, coeffs, dr.arange(T.UInt, self.offsets[k], self.offsets[k + 1]))
+            if k == 0:
+                D = D + part
+            else:
+                D = D + HeightField.from_values(part, shape, 1.0, self.wrap_u, T=T).eval(self.uv, "bilinear")[0]
+        return D - dr.sum(D * self.mask) / self.count
 
 
 class ShaderProblem:
@@ -191,11 +241,16 @@ def normal_mae_deg(a, b, mask):
 CHECKPOINT = "checkpoint.npz"
 
 
-def _save_checkpoint(path, cfg, stage, it, values, adam, log, elapsed):
+def _save_checkpoint(path, cfg, stage, it, values, adam, log, elapsed, height=None):
+    """values: the optimiser's variables mid-stage; or, at a stage boundary, None plus the
+    composed height that the next stage starts from."""
     from ._io import atomic_path
     payload = {"fingerprint": np.array(cfg.fingerprint()), "stage": np.array(stage), "it": np.array(it),
-               "values": np.asarray(values, np.float32), "elapsed": np.array(elapsed),
-               "log": np.array(json.dumps(log))}
+               "elapsed": np.array(elapsed), "log": np.array(json.dumps(log))}
+    if values is not None:
+        payload["values"] = np.asarray(values, np.float64)
+    if height is not None:
+        payload["height"] = np.asarray(height, np.float64)
     if adam is not None:
         t, m, v = adam
         payload.update(adam_t=np.array(t), adam_m=np.asarray(m, np.float32), adam_v=np.asarray(v, np.float32))
@@ -218,20 +273,21 @@ def load_checkpoint(path, cfg):
     adam = None
     if "adam_t" in data:
         adam = (int(data["adam_t"]), data["adam_m"], data["adam_v"])
-    return {"stage": int(data["stage"]), "it": int(data["it"]), "values": data["values"], "adam": adam,
-            "log": json.loads(str(data["log"])), "elapsed": float(data["elapsed"])}
+    return {"stage": int(data["stage"]), "it": int(data["it"]), "values": data.get("values"), "adam": adam,
+            "height": data.get("height"), "log": json.loads(str(data["log"])), "elapsed": float(data["elapsed"])}
 
 
-def _adam_state(opt, T):
-    t, m, v, _ = opt.state["D"][3]
-    return int(t[0]) if dr.width(t) else int(t), np.array(m), np.array(v)
+def _adam_state(opt):
+    t, m, v, _ = opt.state["x"][3]
+    return int(np.array(t).ravel()[0]) if isinstance(t, dr.ArrayBase) else int(t), np.array(m), np.array(v)
 
 
-def _restore_adam(opt, values, adam, T):
+def _restore_adam(opt, adam, T):
     t, m, v = adam
     # drjit 1.5's Adam keeps (value, promoted, lr, (t, m, v, v_max)) per parameter
-    value, promoted, lr, _ = opt.state["D"]
-    opt.state["D"] = (value, promoted, lr, (t, T.Float(m), T.Float(v), None))
+    value, promoted, lr, _ = opt.state["x"]
+    opt.state["x"] = (value, promoted, lr, (T.UInt([t]) if isinstance(opt.state["x"][3][0], dr.ArrayBase) else t,
+                                            T.Float(m), T.Float(v), None))
 
 
 def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=None, progress=True,
@@ -252,7 +308,7 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
         problem = ShaderProblem(scene, lights, targets, height_scale, cfg, T)
     wrap_u = scene.surface.wrap_u
     stage_iters = cfg.stage_iterations()
-    state = {"stage": 0, "it": 0, "values": None, "adam": None, "log": [], "elapsed": 0.0}
+    state = {"stage": 0, "it": 0, "values": None, "adam": None, "height": None, "log": [], "elapsed": 0.0}
     if resume:
         state = load_checkpoint(checkpoint, cfg)
     log = state["log"]
@@ -260,102 +316,103 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
     bar = tqdm(total=cfg.iterations, initial=done, disable=not progress, desc="fit", unit="it",
                dynamic_ncols=True, leave=True)
     t_start = time.perf_counter() - state["elapsed"]
-    values = state["values"]
-    mask = None
+    coeffs, height = state["values"], state["height"]   # optimiser variables; composed height (D units)
     try:
         for s in range(state["stage"], len(cfg.schedule)):
             shape = tuple(cfg.schedule[s])
             mask, _ = observed_mask(problem.hits, lights, shape, wrap_u, cfg.observe, T)
+            param = Pyramid(shape, cfg.levels, wrap_u, mask, T)
             truth_s = resample(truth, shape, wrap_u, T) if truth is not None else None
-            start_it = state["it"] if s == state["stage"] else 0
-            if values is None:
-                values = np.zeros(shape)
-            elif values.size != shape[0] * shape[1]:
-                prev = tuple(cfg.schedule[s - 1])
-                values = resample(values.reshape(prev), shape, wrap_u, T)
-            values = values.reshape(shape)
+            resuming = s == state["stage"] and coeffs is not None
+            if not resuming:
+                start = np.zeros(shape) if height is None else resample(height, shape, wrap_u, T)
+                coeffs = param.initial(start)
+            start_it = state["it"] if resuming else 0
 
-            def record(it, loss, vals):
+            def record(it, loss, height_of):
+                """Log one iteration; height_of() gives the current height (D units), asked for
+                only when metrics are due."""
                 row = {"stage": s, "iteration": sum(stage_iters[:s]) + it + 1, "resolution": f"{shape[0]}x{shape[1]}",
                        "seconds": time.perf_counter() - t_start, "loss": loss}
                 if truth_s is not None and ((it + 1) % 10 == 0 or it + 1 == stage_iters[s]):
-                    row.update(height_metrics(vals.reshape(shape) * height_scale, truth_s, mask))
+                    row.update(height_metrics(height_of().reshape(shape) * height_scale, truth_s, mask))
                 log.append(row)
                 bar.set_postfix(res=row["resolution"], loss=f"{loss:.3e}", refresh=False)
                 bar.update(1)
 
+            def save(it, x, adam):
+                if checkpoint:
+                    _save_checkpoint(checkpoint, cfg, s, it, x, adam, log, time.perf_counter() - t_start)
+
+            objective = lambda x: problem.loss(param.compose(x), shape)
             if cfg.optimizer == "adam":
-                values = _run_adam(problem, cfg, values, shape, mask, start_it, stage_iters[s],
-                                   state["adam"] if s == state["stage"] else None, record,
-                                   lambda it, vals, adam: checkpoint and _save_checkpoint(
-                                       checkpoint, cfg, s, it, vals, adam, log, time.perf_counter() - t_start), T)
+                coeffs = _run_adam(objective, param, cfg, coeffs, start_it, stage_iters[s],
+                                   state["adam"] if resuming else None, record, save, T)
             else:
-                values = _run_optimistix(problem, cfg, values, shape, mask, stage_iters[s], record)
-            state["adam"] = None
-            if checkpoint and s + 1 < len(cfg.schedule):
-                _save_checkpoint(checkpoint, cfg, s + 1, 0, values, None, log, time.perf_counter() - t_start)
+                coeffs = _run_optimistix(objective, param, cfg, coeffs, stage_iters[s], record, T)
+            height = np.array(param.compose(T.Float(coeffs.astype(np.float32))), dtype=np.float64).reshape(shape)
+            if s + 1 < len(cfg.schedule) and checkpoint:
+                _save_checkpoint(checkpoint, cfg, s + 1, 0, None, None, log, time.perf_counter() - t_start,
+                                 height=height)
     finally:
         bar.close()
     shape = tuple(cfg.schedule[-1])
-    height = values.reshape(shape) * height_scale
-    renders = [problem.to_numpy(img) for img in problem.render(T.Float(values.ravel().astype(np.float32)), shape)]
+    world = height * height_scale
+    renders = [problem.to_numpy(img) for img in problem.render(T.Float(height.ravel().astype(np.float32)), shape)]
     metrics = {"final_loss": log[-1]["loss"] if log else None, "iterations": cfg.iterations,
                "seconds": time.perf_counter() - t_start, "optimizer": cfg.optimizer, "backend": cfg.backend,
                "observed_fraction": float(mask.mean()), "normal_model": cfg.normal_model, "scheme": cfg.scheme,
-               "resolution": f"{shape[0]}x{shape[1]}"}
+               "resolution": f"{shape[0]}x{shape[1]}", "levels": cfg.levels}
     if truth is not None:
         truth_f = resample(truth, shape, wrap_u, T)
-        metrics.update(height_metrics(height, truth_f, mask))
+        metrics.update(height_metrics(world, truth_f, mask))
         metrics["normal_mae_deg"] = normal_mae_deg(
-            texel_normals(scene, height, cfg.normal_model, cfg.scheme, T),
+            texel_normals(scene, world, cfg.normal_model, cfg.scheme, T),
             texel_normals(scene, truth_f, cfg.normal_model, cfg.scheme, T), mask)
     if not mask.any():
         metrics["warning"] = "no texel is observed: the targets constrain nothing (check lights and camera)"
-    return FitResult(height=height, observed=mask, log=log, metrics=metrics, renders=renders)
+    return FitResult(height=world, observed=mask, log=log, metrics=metrics, renders=renders)
 
 
-def _run_adam(problem, cfg, values, shape, mask, start_it, n_iters, adam, record, save, T):
-    mask_f = T.Float(mask.ravel().astype(np.float32))
-    count = max(float(mask.sum()), 1.0)
-    opt = dr.opt.Adam(lr=cfg.lr)
-    opt["D"] = T.Float(values.ravel().astype(np.float32))
+def _run_adam(objective, param, cfg, coeffs, start_it, n_iters, adam, record, save, T):
+    from drjit.opt import Adam
+    opt = Adam(lr=cfg.lr)
+    opt["x"] = T.Float(coeffs.astype(np.float32))
     if adam is not None:
-        _restore_adam(opt, values, adam, T)
+        _restore_adam(opt, adam, T)
     it = start_it
     try:
         while it < n_iters:
-            D = opt["D"]
-            loss = problem.loss(D, shape)
+            # optionally decay the step to 1/10 over the stage: late steps polish
+            opt.set_learning_rate(cfg.lr * 0.1 ** (it / max(n_iters - 1, 1)) if cfg.lr_decay else cfg.lr)
+            loss = objective(opt["x"])
             dr.backward(loss)
             opt.step()
-            D = opt["D"]
-            opt["D"] = D - dr.sum(D * mask_f) / count          # the gauge: zero mean where observed
-            dr.eval(opt["D"])
-            vals = np.array(opt["D"], dtype=np.float64)
-            record(it, float(loss[0]), vals)
+            dr.eval(opt["x"])
             it += 1
+            x = opt["x"]
+            record(it - 1, float(loss[0]), lambda: np.array(param.compose(x), dtype=np.float64))
             if cfg.checkpoint_every and it % cfg.checkpoint_every == 0 and it < n_iters:
-                save(it, vals, _adam_state(opt, T))
+                save(it, np.array(opt["x"], dtype=np.float64), _adam_state(opt))
     except KeyboardInterrupt:
-        save(it, np.array(opt["D"], dtype=np.float64), _adam_state(opt, T))
+        save(it, np.array(opt["x"], dtype=np.float64), _adam_state(opt))
         raise
-    return np.array(opt["D"], dtype=np.float64).reshape(shape)
+    return np.array(opt["x"], dtype=np.float64)
 
 
-def _run_optimistix(problem, cfg, values, shape, mask, n_iters, record):
+def _run_optimistix(objective, param, cfg, coeffs, n_iters, record, T):
     from ._jax_bridge import minimise
-    evals = {"n": 0, "last": None}
-    m = mask.ravel()
-    count = max(float(m.sum()), 1.0)
+    evals = {"n": 0}
 
     def value_and_grad(x):
-        x = x - (x * m).sum() / count if m.any() else x     # evaluate in the fixed gauge
-        loss, g = problem.value_and_grad(x, shape)
-        evals["last"] = x
+        x = T.Float(np.asarray(x, np.float32))
+        dr.enable_grad(x)
+        loss = objective(x)
+        dr.backward(loss)
+        value = float(loss[0])
         if evals["n"] < n_iters:          # an iteration = one loss-and-gradient evaluation
-            record(evals["n"], loss, x)
+            record(evals["n"], value, lambda: np.array(param.compose(dr.detach(x)), dtype=np.float64))
         evals["n"] += 1
-        return loss, g
-    x, _ = minimise(value_and_grad, values.ravel(), cfg.optimizer, max_steps=n_iters)
-    x = x - (x * m).sum() / count if m.any() else x
-    return x.reshape(shape)
+        return value, np.array(dr.grad(x), dtype=np.float64)
+    x, _ = minimise(value_and_grad, coeffs, cfg.optimizer, max_steps=n_iters)
+    return x
