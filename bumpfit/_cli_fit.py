@@ -15,7 +15,8 @@ def add_fit_options(p, positive_int, finite_float, iterations):
     p.add_argument("--iterations", type=positive_int, default=iterations,
                    help=f"loss-and-gradient evaluations over all stages (default {iterations})")
     p.add_argument("--schedule", default=None,
-                   help="height-map resolutions, coarse to fine, as HxW,HxW,... (default: 1/4, 1/2, 1 of the target's)")
+                   help="height-map resolutions, coarse to fine, as HxW,HxW,... (default: the targets' height "
+                        "resolution alone; the pyramid parametrisation already works coarse to fine)")
     p.add_argument("--lr", type=finite_float, default=d.lr, help=f"Adam step in units of the height scale (default {d.lr})")
     p.add_argument("--smoothness", type=finite_float, default=d.smoothness,
                    help=f"weight of the smoothness prior on D (default {d.smoothness})")
@@ -36,8 +37,7 @@ def add_fit_options(p, positive_int, finite_float, iterations):
 def config_from_args(args, height_shape, normal_model, scheme):
     from ._fit import FitConfig, parse_schedule
     H, W = height_shape
-    schedule = parse_schedule(args.schedule) if args.schedule else \
-        tuple((max(1, H // f), max(1, W // f)) for f in (4, 2, 1))
+    schedule = parse_schedule(args.schedule) if args.schedule else ((H, W),)
     return FitConfig(optimizer=args.optimizer, iterations=args.iterations, schedule=schedule, lr=args.lr,
                      smoothness=args.smoothness, loss=args.loss, backend=args.backend,
                      normal_model=args.normal_model or normal_model, scheme=args.scheme or scheme,
@@ -97,7 +97,7 @@ def add_commands(sub, add_device_options, positive_int, finite_float):
                                    "`bumpfit render SCENE --lights N --out DIR` writes).")
     f.add_argument("--targets", required=True, help="targets folder (images + manifest.json)")
     f.add_argument("--out", required=True, help="output folder (must not exist, unless --force or --resume)")
-    add_fit_options(f, positive_int, finite_float, iterations=1500)
+    add_fit_options(f, positive_int, finite_float, iterations=600)
     f.add_argument("--resume", action="store_true", help="continue an interrupted fit in --out from its checkpoint")
     f.add_argument("--force", action="store_true", help="write into an existing output folder")
     add_device_options(f)

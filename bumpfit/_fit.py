@@ -33,10 +33,10 @@ LOSSES = ("l2", "l1", "huber")
 class FitConfig:
     optimizer: str = "adam"
     iterations: int = 300                 # total, split over the schedule's stages
-    schedule: tuple = ((16, 32), (32, 64), (64, 128))
-    lr: float = 0.05                      # Adam step, in units of height_scale
+    schedule: tuple = ((64, 128),)        # coarse-to-fine stages (H, W); the pyramid does the rest
+    lr: float = 0.02                      # Adam step, in units of height_scale
     lr_decay: bool = False
-    levels: int = 4                       # pyramid levels of the height parametrisation (1: plain texels)
+    levels: int = 5                       # pyramid levels of the height parametrisation (1: plain texels)
     smoothness: float = 1e-6
     loss: str = "l2"
     huber_delta: float = 0.01
@@ -161,8 +161,20 @@ class ShaderProblem:
                 self.hits.sp.n_u, self.hits.sp.n_v, self.hits.sp.uv)
         self.targets = [T.Array3(*(T.Float(np.ascontiguousarray(img[..., c]).ravel()) for c in range(3)))
                         for img in targets]
-        self.n_values = len(targets) * targets[0].shape[0] * targets[0].shape[1] * 3
         self.wrap_u = scene.surface.wrap_u
+        # Silhouette pixels, partly surface and partly background, depend on how the target was
+        # antialiased, which the model does not know; only whole pixels enter the loss.
+        n = self.hits.supersample ** 2
+        coverage = dr.block_sum(T.Float(dr.select(self.hits.hit, 1.0, 0.0)), n) / n if n > 1 else \
+            T.Float(dr.select(self.hits.hit, 1.0, 0.0))
+        whole = (coverage == 0) | (coverage == 1)
+        if cfg.supersample == 1:        # one sample: look at the neighbours instead
+            cov = np.array(coverage).reshape(scene.camera.height, scene.camera.width)
+            pad = np.pad(cov, 1, mode="edge")
+            nb = np.stack([pad[1:-1, :-2], pad[1:-1, 2:], pad[:-2, 1:-1], pad[2:, 1:-1], cov])
+            whole = T.Bool((nb.min(0) == nb.max(0)).ravel())
+        self.weight = T.Float(dr.select(whole, 1.0, 0.0))
+        self.n_values = max(float(dr.sum(self.weight)[0]), 1.0) * len(targets) * 3
 
     def height_field(self, values, shape):
         return HeightField.from_values(values, shape, self.height_scale, self.wrap_u, T=self.T)
@@ -177,7 +189,7 @@ class ShaderProblem:
         for img, tgt in zip(self.render(values, shape), self.targets):
             r = img - tgt
             for c in range(3):
-                total += dr.sum(_residual_loss(r[c], self.cfg.loss, self.cfg.huber_delta))
+                total += dr.sum(self.weight * _residual_loss(r[c], self.cfg.loss, self.cfg.huber_delta))
         data = total / self.n_values
         if self.cfg.smoothness:
             du, dv = self.height_field(values, shape).derivative_buffers("backward")
