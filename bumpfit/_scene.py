@@ -27,6 +27,9 @@ class Material:
     kr: float = 0.0
 
     def __post_init__(self):
+        import drjit as dr
+        if any(isinstance(v, dr.ArrayBase) for v in (self.albedo, self.ks, self.shininess)):
+            return          # differentiable parameters being optimised or checked: not user input
         a = np.asarray(self.albedo, dtype=float)
         if not (a.shape == (3,) or (a.ndim == 3 and a.shape[2] == 3)):
             raise BumpfitError(f"albedo must be RGB or an H x W x 3 texture, got shape {a.shape}")

@@ -106,7 +106,7 @@ def brdf_cos(normal, l, v, albedo, ks: float, shininess: float):
     """f(l, v) max(n . l, 0) for Lambert + normalised Blinn-Phong about the unit normal."""
     ndl = dr.fmax(dr.dot(normal, l), 0.0)
     value = albedo * (ndl / math.pi)
-    if ks:
+    if isinstance(ks, dr.ArrayBase) or ks:
         h = l + v
         h = h * dr.rsqrt(dr.maximum(dr.squared_norm(h), 1e-20))   # l = -v gives h = 0: no NaN
         ndh = dr.fmax(dr.dot(normal, h), 0.0)

@@ -1,0 +1,58 @@
+"""`bumpfit render --lights`, `bumpfit fit` and `bumpfit demo --quick` end to end."""
+
+import json
+
+import numpy as np
+import pytest
+
+from bumpfit._io import read_exr, read_image
+from bumpfit.cli import main
+
+
+@pytest.fixture(scope="module")
+def targets(tmp_path_factory):
+    out = tmp_path_factory.mktemp("t") / "targets"
+    assert main(["render", "scenes/orange.xml", "--lights", "6", "--out", str(out), "--res", "48", "48",
+                 "--spp", "1"]) == 0
+    return out
+
+
+def test_render_lights_writes_a_targets_folder(targets):
+    m = json.loads((targets / "manifest.json").read_text())
+    assert len(m["images"]) == 6 and m["true_height"] == "height_true.exr"
+    assert [e["angle_deg"] for e in m["images"]] == [0, 60, 120, 180, 240, 300]
+    for e in m["images"]:
+        assert read_exr(targets / e["file"]).shape == (48, 48, 3)
+
+
+def test_fit_cli_writes_every_output(targets, tmp_path, capsys):
+    out = tmp_path / "fit"
+    assert main(["fit", "--targets", str(targets), "--out", str(out), "--iterations", "40"]) == 0
+    names = {p.name for p in out.iterdir()}
+    for n in ("height.exr", "normals.exr", "observed.png", "log.csv", "metrics.json", "fit_000.exr", "fit_005.png"):
+        assert n in names
+    assert "checkpoint.npz" not in names            # finished runs leave no checkpoint
+    m = json.loads((out / "metrics.json").read_text())
+    for k in ("height_rel_rmse", "normal_mae_deg", "observed_fraction", "final_loss", "iterations", "seconds",
+              "optimizer", "backend"):
+        assert k in m
+    assert read_exr(out / "height.exr").shape == (128, 256)
+    assert read_exr(out / "normals.exr").shape == (128, 256, 3)
+    assert "height_rel_rmse" in capsys.readouterr().out
+    # a second run into the same folder is refused, and nothing there changes
+    before = (out / "metrics.json").read_bytes()
+    assert main(["fit", "--targets", str(targets), "--out", str(out), "--iterations", "5"]) == 2
+    assert (out / "metrics.json").read_bytes() == before
+
+
+def test_demo_quick(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--quick", "--out", str(out), "--no-progress", "--seed", "3"]) == 0
+    for n in ("report.png", "orange.gif", "photo_vs_bump.png", "height_true.exr", "height_fit.exr",
+              "metrics.json", "log.csv"):
+        assert (out / n).is_file(), n
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["seed"] == 3 and m["height_rel_rmse"] is not None and np.isfinite(m["height_rel_rmse"])
+    assert read_image(out / "report.png").shape[2] in (3, 4)
+    text = capsys.readouterr().out
+    assert "wrote to" in text and "report.png" in text

@@ -1,0 +1,139 @@
+"""The fit: the JAX bridge, convergence on a tiny scene, checkpoint and resume, the CLI."""
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import drjit as dr
+import numpy as np
+import pytest
+
+from bumpfit._fit import FitConfig, ShaderProblem, fit, load_checkpoint, parse_schedule
+from bumpfit._geometry import Quad, Sphere
+from bumpfit._height import HeightField, orange_peel
+from bumpfit._scene import Camera, Material, Scene, rotating_light
+from bumpfit._shader import render, to_numpy
+
+
+def tiny_problem(T, surface=None, texels=(16, 32), image=48, lights=8, ks=0.0):
+    surface = surface or Sphere()
+    sphere = isinstance(surface, Sphere)
+    D = orange_peel(*texels, seed=1, sphere=sphere, pit_radius=0.2)
+    scene = Scene(surface=surface, height=HeightField(D, scale=0.01, wrap_u=sphere, T=T),
+                  material=Material(albedo=(0.8, 0.8, 0.8), ks=ks, shininess=30),
+                  camera=Camera(width=image, height=image))
+    ls = [rotating_light(360 * k / lights, elevation_deg=25) for k in range(lights)]
+    targets = [to_numpy(i, scene.camera) for i in render(scene, lights=ls, T=T)]
+    return replace(scene, height=None), ls, targets, D * 0.01
+
+
+def test_bridge_value_and_gradient_match_drjit(T):
+    import jax
+    import jax.numpy as jnp
+    from bumpfit._jax_bridge import make_jax_objective
+    scene, lights, targets, _ = tiny_problem(T, texels=(8, 16), image=24)
+    cfg = FitConfig(schedule=((8, 16),))
+    problem = ShaderProblem(scene, lights, targets, 0.01, cfg, T)
+    x0 = np.random.default_rng(0).normal(size=8 * 16) * 0.3
+    loss_dr, grad_dr = problem.value_and_grad(x0, (8, 16))
+    f = make_jax_objective(lambda x: problem.value_and_grad(x, (8, 16)), x0.size)
+    x = jnp.asarray(x0, jnp.float32)
+    for fn in (jax.value_and_grad(f), jax.jit(jax.value_and_grad(f))):       # eager, then jitted
+        value, grad = fn(x)
+        assert float(value) == pytest.approx(loss_dr, rel=1e-6)                # float32 transfer
+        assert np.allclose(np.asarray(grad), grad_dr, rtol=1e-5, atol=1e-6 * np.abs(grad_dr).max())
+    # a cotangent other than 1 scales the gradient
+    g2 = jax.grad(lambda y: 3.0 * f(y))(x)
+    assert np.allclose(np.asarray(g2), 3 * grad_dr, rtol=1e-5, atol=3e-6 * np.abs(grad_dr).max())
+
+
+@pytest.mark.parametrize("optimizer", ["adam", "lbfgs"])
+def test_tiny_fit_converges_from_flat(T, optimizer):
+    scene, lights, targets, truth = tiny_problem(T)
+    cfg = FitConfig(optimizer=optimizer, iterations=300, schedule=((16, 32),), levels=3)
+    result = fit(scene, lights, targets, 0.01, cfg, truth=truth, T=T, progress=False)
+    m = result.metrics
+    assert m["observed_fraction"] > 0.1
+    # flat start: relative error 1 by construction; noise-free, same model: it must get close
+    assert m["height_rel_rmse"] < 0.05, m
+    assert m["normal_mae_deg"] < 0.1, m
+    assert np.all(np.isfinite(result.height)) and all(np.all(np.isfinite(r)) for r in result.renders)
+    assert result.log[0]["loss"] > 10 * result.log[-1]["loss"]
+
+
+def test_coarse_to_fine_schedule_runs_and_converges(T):
+    scene, lights, targets, truth = tiny_problem(T)
+    cfg = FitConfig(iterations=300, schedule=((4, 8), (8, 16), (16, 32)), levels=2)
+    result = fit(scene, lights, targets, 0.01, cfg, truth=truth, T=T, progress=False)
+    assert [r["resolution"] for r in result.log[::100]] == ["4x8", "8x16", "16x32"]
+    assert result.metrics["height_rel_rmse"] < 0.1
+
+
+def test_polygon_fit(T):
+    scene, lights, targets, truth = tiny_problem(T, surface=Quad(), texels=(16, 16))
+    cfg = FitConfig(iterations=300, schedule=((16, 16),), levels=3)
+    m = fit(scene, lights, targets, 0.01, cfg, truth=truth, T=T, progress=False).metrics
+    assert m["height_rel_rmse"] < 0.05, m
+
+
+def test_resume_reproduces_the_uninterrupted_run(T, tmp_path):
+    scene, lights, targets, truth = tiny_problem(T)
+    cfg = FitConfig(iterations=60, schedule=((8, 16), (16, 32)), levels=2, checkpoint_every=10)
+    full = fit(scene, lights, targets, 0.01, cfg, truth=truth, T=T, progress=False)
+    ckpt = tmp_path / "checkpoint.npz"
+
+    class Stop(Exception):
+        pass
+    # interrupt inside the second stage by making the checkpoint writer raise after it wrote
+    import bumpfit._fit as F
+    real = F._save_checkpoint
+    calls = {"n": 0}
+
+    def save_then_stop(*a, **k):
+        real(*a, **k)
+        calls["n"] += 1
+        if calls["n"] == 4:          # stage 1: 10, 20, boundary; stage 2: 10 -> stop
+            raise KeyboardInterrupt
+    F._save_checkpoint = save_then_stop
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            fit(scene, lights, targets, 0.01, cfg, truth=truth, T=T, progress=False, checkpoint=ckpt)
+    finally:
+        F._save_checkpoint = real
+    state = load_checkpoint(ckpt, cfg)
+    assert state["stage"] == 1 and state["it"] == 10
+    resumed = fit(scene, lights, targets, 0.01, cfg, truth=truth, T=T, progress=False, checkpoint=ckpt, resume=True)
+    # same arithmetic from the same state; reverse-mode scatter-adds may sum in another order
+    # across threads, so allow float32 rounding of the height (scale 0.01: ~1e-9)
+    assert np.allclose(resumed.height, full.height, atol=1e-8, rtol=0)
+    assert len(resumed.log) == len(full.log)
+
+
+def test_checkpoint_with_other_options_is_refused(T, tmp_path):
+    from bumpfit._errors import BumpfitError
+    scene, lights, targets, truth = tiny_problem(T, texels=(8, 16), image=24)
+    ckpt = tmp_path / "c.npz"
+    cfg = FitConfig(iterations=20, schedule=((8, 16),), checkpoint_every=5)
+    F = pytest.importorskip("bumpfit._fit")
+    F._save_checkpoint(ckpt, cfg, 0, 5, np.zeros(8 * 16), None, [], 1.0)
+    with pytest.raises(BumpfitError, match="different fit options"):
+        load_checkpoint(ckpt, replace(cfg, lr=0.5))
+
+
+def test_unobserved_input_is_reported_not_hidden(T):
+    """All lights behind the sphere: nothing is lit, so nothing is observed; the fit says so."""
+    scene, _, _, truth = tiny_problem(T, texels=(8, 16), image=24)
+    lights = [rotating_light(180, elevation_deg=0)] * 3
+    targets = [to_numpy(i, scene.camera) for i in render(scene, lights=lights, T=T)]
+    result = fit(scene, lights, targets, 0.01, FitConfig(iterations=10, schedule=((8, 16),)), truth=truth, T=T,
+                 progress=False)
+    assert result.metrics["observed_fraction"] == 0.0 and "warning" in result.metrics
+    assert result.metrics["height_rel_rmse"] is None and np.all(np.isfinite(result.height))
+
+
+def test_parse_schedule():
+    assert parse_schedule("16x32,64x128") == ((16, 32), (64, 128))
+    from bumpfit._errors import BumpfitError
+    for bad in ("16", "0x4", "axb", ""):
+        with pytest.raises(BumpfitError):
+            parse_schedule(bad)
