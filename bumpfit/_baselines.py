@@ -1,0 +1,84 @@
+"""Peers that bumpfit is measured against, written here:
+
+* ``mitsuba_recipe``: Mitsuba's own route: the built-in ``bumpmap`` BSDF on a bitmap height
+  texture, the ``direct`` integrator at a few spp, Adam on the texels.
+* ``photometric_stereo``: classic per-pixel least-squares normals (Woodham) from images under
+  known directional lights, then a height by Frankot-Chellappa integration.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import drjit as dr
+import numpy as np
+
+from ._errors import BumpfitError
+from ._height import HeightField
+
+RECIPE_KEY = "surface.bsdf.nested_texture.data"
+
+
+def mitsuba_recipe(scene, lights, targets, height_shape, height_scale, iterations=200, spp=4, lr=0.05,
+                   on_iteration=None, T=None):
+    """Fit with Mitsuba's recipe. Returns (height in world units, log rows of (seconds, loss)).
+
+    on_iteration(it, seconds, height_world) may compute metrics (its time is excluded)."""
+    import mitsuba as mi
+    from drjit.opt import Adam
+    from ._mitsuba import scene_dict
+    flat = HeightField(np.zeros(height_shape), scale=height_scale, wrap_u=scene.surface.wrap_u, T=T)
+    scenes = [mi.load_dict(scene_dict(replace(scene, height=flat, lights=[l]), "mitsuba", "bilinear", "direct"))
+              for l in lights]
+    params = [mi.traverse(s) for s in scenes]
+    tgts = [mi.TensorXf(np.ascontiguousarray(t, dtype=np.float32)) for t in targets]
+    opt = Adam(lr=lr)
+    opt["h"] = params[0][RECIPE_KEY]
+    log, spent = [], 0.0
+    for it in range(iterations):
+        t0 = time.perf_counter()
+        loss = 0.0
+        for k, (ms, p) in enumerate(zip(scenes, params)):
+            p[RECIPE_KEY] = opt["h"]
+            p.update()
+            img = mi.render(ms, p, spp=spp, seed=it * len(scenes) + k)
+            loss += dr.mean(dr.square(img - tgts[k]))
+        dr.backward(loss)
+        opt.step()
+        dr.eval(opt["h"])
+        value = float(np.array(loss).ravel()[0]) / len(scenes)
+        spent += time.perf_counter() - t0
+        row = {"iteration": it + 1, "seconds": spent, "loss": value}
+        if on_iteration is not None:
+            row.update(on_iteration(it, spent, np.array(opt["h"])[..., 0] * height_scale) or {})
+        log.append(row)
+    return np.array(opt["h"])[..., 0] * height_scale, log
+
+
+def woodham_normals(images, light_dirs, mask=None):
+    """Least-squares normals and albedo from K images (H, W) under unit light directions (K, 3)."""
+    I = np.stack([np.asarray(i, float) for i in images], -1)          # H, W, K
+    L = np.asarray(light_dirs, float)
+    if L.shape != (I.shape[-1], 3):
+        raise BumpfitError(f"need one light direction per image, got {L.shape} for {I.shape[-1]} images")
+    G = I.reshape(-1, I.shape[-1]) @ np.linalg.pinv(L).T               # albedo * n
+    rho = np.linalg.norm(G, axis=1)
+    n = G / np.maximum(rho, 1e-12)[:, None]
+    n = n.reshape(*I.shape[:2], 3)
+    if mask is not None:
+        n[~mask] = (0, 0, 1)
+    return n, rho.reshape(I.shape[:2])
+
+
+def frankot_chellappa(p, q):
+    """Integrable surface z from gradients p = dz/dx, q = dz/dy (Fourier projection)."""
+    H, W = p.shape
+    wx = np.fft.fftfreq(W) * 2 * np.pi
+    wy = np.fft.fftfreq(H) * 2 * np.pi
+    u, v = np.meshgrid(wx, wy)
+    denom = u ** 2 + v ** 2
+    denom[0, 0] = 1.0
+    Z = (-1j * u * np.fft.fft2(p) - 1j * v * np.fft.fft2(q)) / denom
+    Z[0, 0] = 0.0
+    return np.real(np.fft.ifft2(Z))
