@@ -25,7 +25,9 @@ def fit_report(path, targets, renders, angles, truth, fit, observed, normal_err_
     """targets/fits/|error| for up to three lights; true, recovered and difference heights (in
     units of 1e-3 of the radius); the normal-error map; loss and height error against time."""
     plt = _figure()
-    picks = sorted(set(np.linspace(0, len(targets) - 1, min(3, len(targets))).round().astype(int)))
+    # show the three best-lit targets (a light behind the object gives a black, empty panel)
+    energy = [float(np.mean(t)) for t in targets]
+    picks = sorted(np.argsort(energy)[::-1][:min(3, len(targets))].tolist())
     fig = plt.figure(figsize=(16, 11), constrained_layout=True)
     grid = fig.add_gridspec(3, 4)
     peak = max(float(np.percentile(t, 99.5)) for t in targets) or 1.0
@@ -40,7 +42,7 @@ def fit_report(path, targets, renders, angles, truth, fit, observed, normal_err_
             ax.set_title(f"{name}, light at {angles[k]:.0f} deg", fontsize=9)
             ax.axis("off")
         ax = fig.add_subplot(sub[0, 3 * n + 2])
-        h = ax.imshow(err / peak * 100, cmap="magma", vmin=0)
+        h = ax.imshow(err / peak * 100, cmap="magma", vmin=0, vmax=max(float(err.max() / peak * 100), 1e-6))
         ax.set_title("|fit - target| (% of peak)", fontsize=9)
         ax.axis("off")
         fig.colorbar(h, ax=ax, fraction=0.046)
