@@ -10,7 +10,7 @@ from pathlib import Path
 
 from ._errors import BumpfitError
 
-NORMAL_MODELS = ("exact", "tangent", "lecture", "mitsuba")
+NORMAL_MODELS = ("exact", "tangent", "lecture", "mitsuba", "auto")
 SCHEMES = ("backward", "central", "bilinear", "bicubic")
 
 
@@ -69,6 +69,11 @@ def cmd_render(args):
         scene = rotate_lights(scene, args.light_angle)
     model = args.normal_model or settings["normal_model"]
     scheme = args.scheme or settings["scheme"]
+    if model == "auto":
+        from ._backend import array_namespace
+        from ._normal_law import choose_normal_model, scene_bump_statistics
+        model, why = choose_normal_model(*scene_bump_statistics(scene, array_namespace()), args.tolerance)
+        print(f"normal model auto -> {why}")
     image = render_scene(scene, backend=args.backend, normal_model=model, scheme=scheme, spp=args.spp,
                          seed=args.seed, normalization=args.normalization)
     check_finite(image)
@@ -120,6 +125,21 @@ def cmd_envmap(args):
     print(f"wrote {out} ({args.res[0]} x {args.res[1]} lat-long, linear RGB)")
 
 
+def cmd_validate_normals(args):
+    from ._backend import init
+    from ._outputs import prepare_out_dir
+    out = prepare_out_dir(args.out, args.force, resume=False)
+    init(args.device, args.threads)
+    from ._validate import validate_normals
+    s = validate_normals(out, quick=args.quick)
+    t = s["models"]["tangent"]
+    print(f"tangent: error exponent in amplitude {t['fitted_amplitude_exponent']:.3f}; mean error passes 0.1 deg at "
+          f"amplitude {t['amplitude_mean_error_exceeds_0.1deg']} and 1 deg at {t['amplitude_mean_error_exceeds_1deg']} "
+          f"(radius 1); law deviation {100 * s['law_check']['tangent_worst_relative_deviation_float32']:.3g}%")
+    print(f"lecture: exponent {s['models']['lecture']['fitted_amplitude_exponent']:.3f} (the sign flip is first order)")
+    print(f"wrote normal_error.csv, schemes.csv, cubemap.csv, timing.csv, normal_error.png, summary.json to {out}/")
+
+
 def build_parser():
     parser = argparse.ArgumentParser(
         prog="bumpfit", description="A differentiable renderer for fitting bump maps (Blinn's method, measured).")
@@ -139,7 +159,10 @@ def build_parser():
                         "(default); mitsuba: Mitsuba 3 integrators with bumpfit's BSDF plugin")
     r.add_argument("--normal-model", choices=NORMAL_MODELS, default=None,
                    help="exact: p'_u x p'_v; tangent: Blinn's approximation; lecture: the lecture's sign-flipped "
-                        "formula; mitsuba: Mitsuba's built-in bumpmap (mitsuba backend only). Default: the scene's")
+                        "formula; mitsuba: Mitsuba's built-in bumpmap (mitsuba backend only); auto: the cheapest model "
+                        "whose predicted error (README) stays under --tolerance. Default: the scene's")
+    r.add_argument("--tolerance", type=_finite_float, default=0.1,
+                   help="with --normal-model auto: the largest predicted normal error allowed, degrees (default 0.1)")
     r.add_argument("--scheme", choices=SCHEMES, default=None,
                    help="height-derivative scheme (default: the scene's)")
     r.add_argument("--normalization", default="exact",
@@ -160,6 +183,15 @@ def build_parser():
     e.add_argument("--res", type=_positive_int, nargs=2, default=(256, 128), metavar=("W", "H"))
     e.add_argument("--force", action="store_true")
     e.set_defaults(func=cmd_envmap)
+
+    v = sub.add_parser("validate-normals", help="measure every normal model, scheme and cube map against the exact normal",
+                       description="Sweep amplitude, frequency, latitude, surface, scheme and precision; compare "
+                                   "with the derived error law; write CSVs, normal_error.png and summary.json.")
+    v.add_argument("--out", required=True, help="output folder (must not exist unless --force)")
+    v.add_argument("--quick", action="store_true", help="a coarser sweep (seconds)")
+    v.add_argument("--force", action="store_true")
+    _add_device_options(v)
+    v.set_defaults(func=cmd_validate_normals)
 
     from . import _cli_fit
     _cli_fit.add_commands(sub, _add_device_options, _positive_int, _finite_float)
