@@ -41,7 +41,8 @@ def unnormalized_normal(model: str, sp, d, d_u, d_v, orientation: float):
 
 
 def perturbed_normal(model: str, sp, d, d_u, d_v, orientation: float, normalizer=None):
-    """Unit perturbed normal and a mask of points where it turned past 90 degrees from n.
+    """Unit perturbed normal and a mask of points where it is not on n's side (n' . n <= 0;
+    the tangent-plane models only tilt within the hemisphere, so this flags numerical trouble).
 
     normalizer: None for exact normalisation, or a :class:`NormalizationCubeMap` (the lecture's
     lookup table). Degenerate points (poles) fall back to the unperturbed normal.
@@ -53,14 +54,17 @@ def perturbed_normal(model: str, sp, d, d_u, d_v, orientation: float, normalizer
     at_pole = dr.squared_norm(sp.p_u) < _POLE * dr.squared_norm(sp.p_v)
     d_u = dr.select(at_pole, 0.0, d_u)
     raw = unnormalized_normal(model, sp, d, d_u, d_v, orientation)
-    # scale-aware fallback test: compare against |p_u x p_v| + a tiny floor for the poles
+    # Divide by the largest component before squaring: float32 squares overflow beyond ~1e19
+    # and underflow below ~1e-19, and normalisation does not care about scale. A non-finite
+    # component (an overflowed height) or a (numerically) zero vector falls back to n.
+    big = dr.maximum(dr.maximum(dr.abs(raw.x), dr.abs(raw.y)), dr.abs(raw.z))
     ref_len2 = dr.squared_norm(dr.cross(sp.p_u, sp.p_v))
-    len2 = dr.squared_norm(raw)
-    degenerate = ~(len2 > _DEGENERATE * (ref_len2 + 1e-20))
+    degenerate = ~dr.isfinite(big) | ~(big * big > _DEGENERATE * (ref_len2 + 1e-20))
+    scaled = raw / dr.select(degenerate, 1.0, big)
     if normalizer is None:
-        unit = raw * dr.rsqrt(dr.select(degenerate, 1.0, len2))
+        unit = scaled * dr.rsqrt(dr.select(degenerate, 1.0, dr.squared_norm(scaled)))
     else:
-        unit = normalizer.lookup(dr.select(degenerate, sp.n, raw))
+        unit = normalizer.lookup(dr.select(degenerate, sp.n, scaled))
     unit = dr.select(degenerate, sp.n, unit)
     flipped = dr.dot(unit, sp.n) <= 0
     return unit, flipped

@@ -25,6 +25,19 @@ class ObservePolicy:
     min_lights: int = 2                # lights needed: two slopes need two shading equations
 
 
+def distinct_lights(lights, min_angle_deg: float = 1.0):
+    """Lights whose directions (seen from the origin) differ by at least ``min_angle_deg``."""
+    from ._scene import PointLight
+    kept, dirs = [], []
+    for light in lights:
+        v = np.asarray(light.position if isinstance(light, PointLight) else light.direction, float)
+        v = v / max(np.linalg.norm(v), 1e-30)
+        if all(np.degrees(np.arccos(np.clip(v @ w, -1, 1))) >= min_angle_deg for w in dirs):
+            kept.append(light)
+            dirs.append(v)
+    return kept
+
+
 def observed_mask(hits, lights, shape, wrap_u=True, policy: ObservePolicy | None = None, T=None):
     """(H, W) bool mask of observed texels and per-texel footprint (pixels)."""
     policy = policy or ObservePolicy()
@@ -35,7 +48,7 @@ def observed_mask(hits, lights, shape, wrap_u=True, policy: ObservePolicy | None
     cos_view = np.sum(n * v, -1)
     good = hit & (cos_view >= policy.min_cos_view)
     lit_count = np.zeros(hit.shape)
-    for light in lights:
+    for light in distinct_lights(lights):       # a repeated light adds no second equation
         l, _ = light_at(light, sp.p, T)
         l = np.stack([np.array(c) for c in l], -1)
         lit_count += np.sum(n * l, -1) >= policy.min_cos_light

@@ -89,7 +89,9 @@ def _albedo(material, uv, T):
 
 
 def shade_normals(scene, hits, T, normal_model="tangent", scheme="bilinear", normalizer=None):
-    """Perturbed unit normals at the hits and a mask where they turned past 90 degrees."""
+    """Perturbed unit normals at the hits, and a mask of hits whose perturbed normal faces
+    away from the camera (n' . v <= 0 although the surface faces it): what a huge bump does.
+    Those points are still shaded (Lambert clamps n' . l), and the mask lets callers report them."""
     if normal_model not in MODELS:
         raise BumpfitError(f"the shader has no normal model {normal_model!r}; choose from {', '.join(MODELS)}"
                            + (" (Mitsuba's bumpmap needs --backend mitsuba)" if normal_model == "mitsuba" else ""))
@@ -99,7 +101,8 @@ def shade_normals(scene, hits, T, normal_model="tangent", scheme="bilinear", nor
         d, d_u, d_v = zero, zero, zero
     else:
         d, d_u, d_v = scene.height.eval(sp.uv, scheme)
-    return perturbed_normal(normal_model, sp, d, d_u, d_v, scene.surface.orientation, normalizer)
+    normal, _ = perturbed_normal(normal_model, sp, d, d_u, d_v, scene.surface.orientation, normalizer)
+    return normal, hits.hit & (dr.dot(normal, -hits.d) <= 0)
 
 
 def brdf_cos(normal, l, v, albedo, ks: float, shininess: float):
