@@ -95,6 +95,8 @@ def read_image(path) -> np.ndarray:
         return read_exr(path)
     if not path.is_file():
         raise BumpfitError(f"no such image: {path}")
+    if path.suffix.lower() == ".png":
+        return _read_png(path)
     import imageio.v3 as iio
     try:
         img = iio.imread(path)
@@ -102,6 +104,34 @@ def read_image(path) -> np.ndarray:
         raise BumpfitError(f"cannot read image {path}: {e}") from None
     scale = 65535.0 if img.dtype == np.uint16 else 255.0 if img.dtype == np.uint8 else 1.0
     return img.astype(np.float32) / scale
+
+
+def _read_png(path) -> np.ndarray:
+    """PNG through pypng, which keeps 16-bit samples (Pillow would round RGB to 8 bits)."""
+    import png
+    try:
+        with open(path, "rb") as f:        # pypng's filename= form leaves the file open
+            width, height, rows, info = png.Reader(file=f).asDirect()
+            data = np.vstack([np.asarray(r, dtype=np.uint32) for r in rows])
+    except (png.Error, ValueError, OSError, EOFError) as e:
+        raise BumpfitError(f"cannot read image {path}: {e}") from None
+    planes = info["planes"]
+    img = data.reshape(height, width, planes).astype(np.float32) / float(2 ** info["bitdepth"] - 1)
+    return img[..., 0] if planes == 1 else img
+
+
+def write_png16(path, image: np.ndarray) -> None:
+    """A 16-bit PNG of values in [0, 1] (grey or RGB)."""
+    import png
+    img = np.clip(np.nan_to_num(np.asarray(image, np.float64)), 0, 1)
+    q = np.round(img * 65535).astype(np.uint16)
+    grey = q.ndim == 2
+    rows = q.reshape(q.shape[0], -1)
+
+    def writer(tmp):
+        with open(tmp, "wb") as f:
+            png.Writer(q.shape[1], q.shape[0], greyscale=grey, bitdepth=16).write(f, rows.tolist())
+    _writing(path, writer)
 
 
 def tonemap(image: np.ndarray, exposure: float = 1.0) -> np.ndarray:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import io
+import re
 from pathlib import Path
 
 import numpy as np
@@ -12,12 +13,19 @@ from ._errors import BumpfitError
 from ._io import atomic_path, write_exr, write_json, write_png
 
 
+# atomic_path's temporaries: ".<final name>.<8 random characters><suffix>"
+_TEMPORARY = re.compile(r"^\.[^/]+\.[a-z0-9_]{8}\.(npz|exr|png|json|csv|gif)$")
+
+
 def prepare_out_dir(out, force: bool, resume: bool) -> Path:
     """Create ``out``; refuse an existing one unless --force (or --resume, which needs it)."""
     out = Path(out)
     if resume:
         if not out.is_dir():
             raise BumpfitError(f"--resume needs the earlier run's folder, and {out} does not exist")
+        for stale in out.iterdir():       # temporaries of writes that a kill interrupted
+            if _TEMPORARY.match(stale.name):
+                stale.unlink(missing_ok=True)
         return out
     if out.exists() and not force:
         raise BumpfitError(f"{out} exists; pass --force to write into it (or --resume to continue a fit)")
