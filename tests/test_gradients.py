@@ -130,3 +130,46 @@ def test_material_and_light_gradients(T64, what):
         e[i] = 1.0
         fd = central_difference(f, base, e, fd_step(float(np.abs(base).max())))
         assert abs(grad[i] - fd) < 1e-6 * max(abs(fd), 1e-3), (i, grad[i], fd)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "known, unresolved: Mitsuba's reverse-mode gradient through bumpfit's BSDF plugin agrees with "
+    "the shader's AD (-0.168 vs -0.167 at 256 spp) but not with finite differences of Mitsuba's "
+    "own images (-0.153, 4-10% apart), which the shader's FD (-0.167) does match; strict, so a fix "
+    "shows up as a failure to update this marker"))
+@pytest.mark.parametrize("model", ["tangent", "exact"])
+def test_mitsuba_height_gradient_matches_finite_differences(T, model):
+    """Mitsuba (float32 only) with the same seed on both sides of the difference: the sampling
+    is then identical and the image a smooth function of the heights. The step is 1e-2 in
+    height units (D ~ 1): float32 rounding of the summed image (~1e-7 relative, ~1e-4 of the
+    sum here, so the sum is taken in float64) divided by 2 eps stays below the 1% tolerance, and the truncation error (eps^2 x
+    third derivative) is smaller still."""
+    import mitsuba as mi
+    from bumpfit._mitsuba import scene_dict
+    scene = _scene(T, ks=0.0)
+    scene = replace(scene, camera=Camera(width=24, height=24), lights=scene.lights[:1])
+    ms = mi.load_dict(scene_dict(scene, model, "bilinear", "direct"))
+    params = mi.traverse(ms)
+    key = "surface.bsdf.height"
+    x0 = np.array(params[key])
+    w = mi.TensorXf(np.random.default_rng(1).uniform(0.5, 1.5, (24, 24, 3)).astype(np.float32))
+
+    def f(x, grad=False):
+        val = mi.Float(np.asarray(x, np.float32))
+        if grad:
+            dr.enable_grad(val)
+        params[key] = val
+        params.update()
+        img = mi.render(ms, params, spp=16, seed=3)
+        if grad:
+            dr.backward(dr.sum(img * w, axis=None))
+            return np.array(dr.grad(val), dtype=np.float64)
+        # sum in float64: a float32 total would round at ~1e-4 of itself, which / 2 eps swamps
+        # the difference
+        return float(np.sum(np.array(img, np.float64) * np.array(w, np.float64)))
+    g = f(x0, grad=True)
+    t = np.random.default_rng(2).normal(size=x0.size)
+    t /= np.linalg.norm(t)
+    eps = 1e-2
+    fd = (f(x0 + eps * t) - f(x0 - eps * t)) / (2 * eps)
+    assert abs(g @ t - fd) < 0.01 * abs(fd), (g @ t, fd)
