@@ -132,11 +132,6 @@ def test_material_and_light_gradients(T64, what):
         assert abs(grad[i] - fd) < 1e-6 * max(abs(fd), 1e-3), (i, grad[i], fd)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known, unresolved: Mitsuba's reverse-mode gradient through bumpfit's BSDF plugin agrees with "
-    "the shader's AD (-0.168 vs -0.167 at 256 spp) but not with finite differences of Mitsuba's "
-    "own images (-0.153, 4-10% apart), which the shader's FD (-0.167) does match; strict, so a fix "
-    "shows up as a failure to update this marker"))
 @pytest.mark.parametrize("model", ["tangent", "exact"])
 def test_mitsuba_height_gradient_matches_finite_differences(T, model):
     """Mitsuba (float32 only) with the same seed on both sides of the difference: the sampling
@@ -160,7 +155,10 @@ def test_mitsuba_height_gradient_matches_finite_differences(T, model):
             dr.enable_grad(val)
         params[key] = val
         params.update()
-        img = mi.render(ms, params, spp=16, seed=3)
+        # mi.render decorrelates the differential pass from the primal one (seed_grad defaults to
+        # a hash of seed, and seed_grad == seed is refused): ask for the gradient of the image
+        # that seed 3 renders, which is what the finite differences see
+        img = mi.render(ms, params, spp=16, seed=4 if grad else 3, seed_grad=3 if grad else 0)
         if grad:
             dr.backward(dr.sum(img * w, axis=None))
             return np.array(dr.grad(val), dtype=np.float64)
