@@ -140,6 +140,18 @@ def cmd_validate_normals(args):
     print(f"wrote normal_error.csv, schemes.csv, cubemap.csv, timing.csv, normal_error.png, summary.json to {out}/")
 
 
+def cmd_bench(args):
+    from ._backend import init
+    from ._outputs import prepare_out_dir
+    out = prepare_out_dir(args.out, args.force, resume=False)
+    init(args.device, args.threads)
+    from ._bench import run_bench
+    res = run_bench(out, quick=args.quick, progress=not args.no_progress)
+    print((out / "bench.md").read_text())
+    print(f"wrote bench.json, bench.md, forward.csv, normal_models.csv, scaling.csv, fit.csv, forward_pareto.png, "
+          f"pareto.png, scaling.png to {out}/")
+
+
 def build_parser():
     parser = argparse.ArgumentParser(
         prog="bumpfit", description="A differentiable renderer for fitting bump maps (Blinn's method, measured).")
@@ -192,6 +204,16 @@ def build_parser():
     v.add_argument("--force", action="store_true")
     _add_device_options(v)
     v.set_defaults(func=cmd_validate_normals)
+
+    b = sub.add_parser("bench", help="measure the speed-accuracy trade against the peers (one process)",
+                       description="Forward rendering, normal models, fitting (with Mitsuba's recipe and photometric "
+                                   "stereo as peers), scaling and the machine's FMA ceiling, in one sitting.")
+    b.add_argument("--out", default="bumpfit-bench", help="output folder (default ./bumpfit-bench)")
+    b.add_argument("--quick", action="store_true", help="a small configuration (under 2 minutes)")
+    b.add_argument("--force", action="store_true")
+    b.add_argument("--no-progress", action="store_true")
+    _add_device_options(b)
+    b.set_defaults(func=cmd_bench)
 
     from . import _cli_fit
     _cli_fit.add_commands(sub, _add_device_options, _positive_int, _finite_float)
