@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from ._errors import BumpfitError
 
 
@@ -86,6 +88,28 @@ def _summary(metrics, out, written):
     print(f"wrote to {out}/: " + ", ".join(written))
 
 
+def cmd_fit_ps(args):
+    from ._outputs import prepare_out_dir
+    out = prepare_out_dir(args.out, args.force, resume=False)
+    from ._io import write_exr, write_json, write_png
+    from ._outputs import write_log_csv
+    from ._ps import PSConfig, fit_ps, load_diligent, ps_report
+    data = load_diligent(args.folder, lights=args.lights, progress=not args.no_progress)
+    result = fit_ps(data, PSConfig(rounds=args.rounds), progress=not args.no_progress)
+    write_exr(out / "normals.exr", result["normals"].astype(np.float32))
+    write_png(out / "normals.png", np.where(data.mask[..., None], (result["normals"] + 1) / 2, 0), linear=False)
+    write_exr(out / "height.exr", result["height"].astype(np.float32))
+    write_exr(out / "albedo.exr", result["albedo"].astype(np.float32))
+    ps_report(out / "report.png", data, result)
+    write_log_csv(out / "log.csv", result["log"])
+    m = dict(result["metrics"], folder=str(data.folder), light_selection=args.lights)
+    write_json(out / "metrics.json", m)
+    for k in ("normal_mae_deg", "normal_median_deg", "baseline_l2_mae_deg", "seconds"):
+        if k in m:
+            print(f"  {k:22s} {m[k]:.4g}")
+    print(f"wrote to {out}/: normals.exr, normals.png, height.exr, albedo.exr, report.png, log.csv, metrics.json")
+
+
 def cmd_demo(args):
     from ._demo import run_demo
     run_demo(args)
@@ -102,6 +126,18 @@ def add_commands(sub, add_device_options, positive_int, finite_float):
     f.add_argument("--force", action="store_true", help="write into an existing output folder")
     add_device_options(f)
     f.set_defaults(func=cmd_fit)
+
+    p = sub.add_parser("fit-ps", help="photometric stereo on a capture in the DiLiGenT layout",
+                       description="Recover normals (a height field's slopes), albedo and height from a DiLiGenT-style "
+                                   "folder (NNN.png, filenames.txt, light_directions.txt, light_intensities.txt, "
+                                   "mask.png, optional Normal_gt.mat), beside the Woodham least-squares baseline.")
+    p.add_argument("folder", help="capture folder")
+    p.add_argument("--out", required=True, help="output folder (must not exist unless --force)")
+    p.add_argument("--lights", default=None, help="a count (evenly spread) or 1-based indices like 1,5,9 (default: all)")
+    p.add_argument("--rounds", type=positive_int, default=30, help="IRLS rounds of the L1 fit (default 30)")
+    p.add_argument("--force", action="store_true")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_fit_ps)
 
     d = sub.add_parser("demo", help="the orange-texture recovery demo (no files needed)",
                        description="Render a procedural orange under a light circling it, recover its peel's "

@@ -2,17 +2,17 @@
 image plane, seen by an orthographic camera) with a height field over the masked pixels, lit by
 the capture's directional lights.
 
-Model, per masked pixel and light k (view v = +z):
+Model, per masked pixel and light k: I_k = albedo max(n . l_k, 0), with n = (-d_x, -d_y, 1)/|.|
+the exact normal of the height field's graph (p'_u x p'_v for p' = (x, y, d(x, y))); the unknowns
+are the height's slopes per pixel and the RGB albedo per pixel.
 
-    I_k = albedo * max(n . l_k, 0) + ks (e + 8) / (8 pi) max(n . h_k, 0)^e max(n . l_k, 0)
-
-with n = (-d_x, -d_y, 1) / |.| the exact normal of the height field's graph (p'_u x p'_v for
-p' = (x, y, d(x, y))); the free variables are the height's slopes (d_x, d_y) per pixel, the RGB
-albedo per pixel, and one specular lobe (ks, e) shared by the object. Why this model: the data
-are Lambertian with attached shadows (n . l <= 0, modelled by the max), cast shadows (dark where
-the model predicts light: observations at or below the dark threshold carry no equation), and a
-specular lobe (modelled, with a Huber loss for what the lobe misses). The slopes are integrated
-into ``height.exr`` by Frankot-Chellappa for output only; the normals come straight from the fit.
+What the data need, and what was chosen (measured on the three bunny sets, see the issue notes):
+attached shadows (n . l <= 0) give dark observations that carry no linear equation, so they are
+dropped (at or below 1e-3 of the pixel's brightest); cast shadows and specular highlights are
+sparse outliers of the Lambertian model, so the slopes minimise the L1 residual (iteratively
+reweighted least squares) instead of L2. A fitted Blinn-Phong lobe and one-sided (darker-only)
+weights were tried and did worse; soft cast shadows remain the main error. The slopes are
+integrated into ``height.exr`` by Frankot-Chellappa for output; the normals come from the fit.
 """
 
 from __future__ import annotations
@@ -22,7 +22,6 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-import drjit as dr
 import numpy as np
 
 from ._errors import BumpfitError
@@ -133,171 +132,120 @@ def woodham(I_grey, L):
     return G / np.maximum(rho, 1e-12)[:, None], rho
 
 
-def lit_least_squares(I_grey, L, dark):
-    """Per-pixel least squares over the observations brighter than ``dark`` (shadows dropped)."""
-    P = I_grey.shape[0]
-    lit = I_grey > dark
-    G = np.zeros((P, 3))
-    # group pixels by their set of lit lights would be faster; the bunny has 20k pixels: loop
-    # over pixels in blocks with a masked normal-equation solve
-    A = np.einsum("pk,ki,kj->pij", lit.astype(float), L, L)
-    b = np.einsum("pk,pk,ki->pi", lit.astype(float), I_grey, L)
-    ok = lit.sum(1) >= 3
-    A[~ok] = np.eye(3)
-    G = np.linalg.solve(A, b[..., None])[..., 0]
-    G[~ok] = (0, 0, 1e-3)
-    rho = np.linalg.norm(G, axis=1)
-    return G / np.maximum(rho, 1e-12)[:, None], rho
-
-
-def trimmed_least_squares(I_grey, L, dark, low=0.95, high=1.1, rounds=10):
-    """Per-pixel least squares that drops, round by round, observations darker than ``low`` x
-    the model (cast shadows only darken) or brighter than ``high`` x it (highlights only
-    brighten); a pixel left with fewer than four observations keeps its previous weights."""
-    w = (I_grey > dark).astype(float)
-    n, rho = _weighted_ls(I_grey, L, w)
-    for _ in range(rounds):
-        pred = rho[:, None] * np.clip(n @ L.T, 0, None)
-        w_new = ((I_grey > dark) & (I_grey >= low * pred) & (I_grey <= high * pred + 1e-9)).astype(float)
-        enough = w_new.sum(1) >= 4
-        w = np.where(enough[:, None], w_new, w)
-        n, rho = _weighted_ls(I_grey, L, w)
-    return n, rho, w
-
-
 def _weighted_ls(I_grey, L, w):
+    """Per-pixel weighted least squares for b = albedo x normal: (normals, albedo)."""
     A = np.einsum("pk,ki,kj->pij", w, L, L)
     b = np.einsum("pk,pk,ki->pi", w, I_grey, L)
     ok = (w > 0).sum(1) >= 3
     A[~ok] = np.eye(3)
     G = np.linalg.solve(A, b[..., None])[..., 0]
-    G[~ok] = (0, 0, 1e-3)
+    G[~ok] = (0, 0, 1e-3)            # too few lit observations: facing the camera, flagged
     rho = np.linalg.norm(G, axis=1)
-    return G / np.maximum(rho, 1e-12)[:, None], rho
+    return G / np.maximum(rho, 1e-12)[:, None], rho, ok
 
 
 @dataclass
 class PSConfig:
-    iterations: int = 300
-    lr: float = 0.01
-    dark: float = 1e-3            # observations at or below this (relative to the pixel's max) are shadows
-    huber_delta: float = 0.01     # relative to the mean radiance
-    darker_weight: float = 0.1    # residuals where the image is darker than the model (soft cast shadows)
-    specular: bool = True
+    rounds: int = 30              # IRLS rounds of the L1 fit
+    dark: float = 1e-3            # observations at or below this x the pixel's brightest: shadows
+    irls_floor: float = 1e-3      # residual floor of the IRLS weights, x the median radiance
 
 
 def fit_ps(data: PSData, cfg: PSConfig, progress=True):
-    """Returns dict with normals (H, W, 3), albedo (H, W, 3), height (H, W), renders, metrics, log."""
+    """Robust (L1) photometric stereo on the height field's slopes. Returns a dict with normals,
+    albedo, height, renders, error map, per-round log and metrics (the Woodham baseline too)."""
     from tqdm.auto import tqdm
-    from drjit.opt import Adam
-    from ._backend import array_namespace
     from ._baselines import frankot_chellappa
-    T = array_namespace()
     t0 = time.perf_counter()
     K, H, W, _ = data.radiance.shape
     m = data.mask.ravel()
-    I = data.radiance.reshape(K, H * W, 3)[:, m]                         # K, P, 3
+    I = data.radiance.reshape(K, H * W, 3)[:, m].astype(np.float64)     # K, P, 3
     grey = I.mean(-1).T                                                   # P, K
-    P = grey.shape[0]
-    scale = float(np.mean(grey[grey > 0])) if np.any(grey > 0) else 1.0
-    dark = cfg.dark * grey.max(1, keepdims=True)
-    n0, _, _ = trimmed_least_squares(grey, data.lights, dark)
-    nz = np.maximum(n0[:, 2], 0.05)
-    slopes0 = -n0[:, :2] / nz[:, None]
-    # albedo per channel from the lit observations, given the initial normals
-    shading = np.clip(n0 @ data.lights.T, 0, None)                       # P, K
-    w = (grey > dark) * shading
-    albedo0 = np.stack([(w * I[..., c].T).sum(1) / np.maximum((w * shading).sum(1), 1e-12) for c in range(3)], -1)
-    # Dr.Jit unknowns
-    F = T.Float
-    opt = Adam(lr=cfg.lr)
-    opt["p"], opt["q"] = F(slopes0[:, 0].astype(np.float32)), F(slopes0[:, 1].astype(np.float32))
-    opt["log_albedo"] = F(np.log(np.maximum(albedo0, 1e-4)).astype(np.float32).ravel())
-    if cfg.specular:
-        opt["ks"], opt["log_e"] = F([0.01]), F([math.log(20.0)])
-    obs = [[F(np.ascontiguousarray(I[k, :, c]).astype(np.float32)) for c in range(3)] for k in range(K)]
-    weight = [F(((grey[:, k] > dark[:, 0])).astype(np.float32)) for k in range(K)]
-    pix = dr.arange(T.UInt, P)
+    L = data.lights
+    lit = (grey > cfg.dark * grey.max(1, keepdims=True)).astype(float)
+    n, rho, ok = _weighted_ls(grey, L, lit)
+    scale = float(np.median(grey[lit > 0])) if lit.any() else 1.0
     log = []
-    n_obs = float(sum((grey > dark).sum() for _ in [0])) * 3
-
-    def model(k, p, q, alb, ks, e):
-        n = T.Array3(-p, -q, 1.0)
-        n = n * dr.rsqrt(dr.squared_norm(n))
-        l = T.vec3(data.lights[k])
-        ndl = dr.fmax(dr.dot(n, l), 0.0)
-        out = [alb[c] * ndl for c in range(3)]
-        if cfg.specular:
-            h = T.vec3((data.lights[k] + np.array([0, 0, 1.0])) / np.linalg.norm(data.lights[k] + np.array([0, 0, 1.0])))
-            spec = ks * (e + 8) / (8 * math.pi) * dr.power(dr.fmax(dr.dot(n, h), 0.0), e) * ndl
-            out = [o + spec for o in out]
-        return out
-
-    bar = tqdm(range(cfg.iterations), desc="fit-ps", disable=not progress, unit="it")
-    delta = cfg.huber_delta * scale
-    for it in bar:
-        p, q = opt["p"], opt["q"]
-        la = opt["log_albedo"]
-        alb = [dr.exp(dr.gather(F, la, pix * 3 + c)) for c in range(3)]
-        ks = dr.maximum(opt["ks"], 0.0) if cfg.specular else None
-        e = dr.exp(opt["log_e"]) if cfg.specular else None
-        loss = 0.0
-        for k in range(K):
-            pred = model(k, p, q, alb, ks, e)
-            for c in range(3):
-                r = (pred[c] - obs[k][c]) * weight[k]
-                a = dr.abs(r)
-                # cast shadows only darken: where the image is darker than the model, trust it less
-                w_side = dr.select(r > 0, cfg.darker_weight, 1.0)
-                loss += dr.sum(w_side * dr.select(a < delta, 0.5 * r * r, delta * (a - 0.5 * delta)))
-        loss = loss / (n_obs * scale * scale)
-        dr.backward(loss)
-        opt.step()
-        value = float(loss[0])
-        log.append({"iteration": it + 1, "seconds": time.perf_counter() - t0, "loss": value})
-        bar.set_postfix(loss=f"{value:.3e}", refresh=False)
-    p, q = np.array(opt["p"], np.float64), np.array(opt["q"], np.float64)
-    n = np.stack([-p, -q, np.ones_like(p)], -1)
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    for r in tqdm(range(cfg.rounds), desc="fit-ps", disable=not progress, unit="round"):
+        res = grey - (n * rho[:, None]) @ L.T
+        w = lit / np.maximum(np.abs(res), cfg.irls_floor * scale)       # IRLS weights of |res|
+        n, rho, ok = _weighted_ls(grey, L, w)
+        log.append({"round": r + 1, "seconds": time.perf_counter() - t0,
+                    "l1_residual": float(np.sum(lit * np.abs(res)) / max(lit.sum(), 1))})
+    shading = np.clip(n @ L.T, 0, None)                                   # P, K
+    wts = lit * shading
+    albedo = np.stack([(wts * I[..., c].T).sum(1) / np.maximum((wts * shading).sum(1), 1e-12) for c in range(3)], -1)
     normals = np.zeros((H * W, 3))
     normals[:, 2] = 1.0
     normals[m] = n
-    albedo = np.zeros((H * W, 3))
-    albedo[m] = np.exp(np.array(opt["log_albedo"], np.float64).reshape(P, 3))
-    # height for output: Frankot-Chellappa on the slopes (image rows go down, y goes up)
-    gx = np.zeros(H * W)
-    gy = np.zeros(H * W)
-    gx[m], gy[m] = p, -q
+    alb = np.zeros((H * W, 3))
+    alb[m] = albedo
+    nz = np.maximum(n[:, 2], 1e-3)
+    gx, gy = np.zeros(H * W), np.zeros(H * W)
+    gx[m], gy[m] = -n[:, 0] / nz, n[:, 1] / nz          # image rows go down, y goes up
     height = frankot_chellappa(gx.reshape(H, W), gy.reshape(H, W))
     height = np.where(data.mask, height - height[data.mask].mean(), 0.0)
     renders = []
-    alb_np = albedo[m]
-    ks = float(np.maximum(np.array(opt["ks"])[0], 0)) if cfg.specular else 0.0
-    e = float(np.exp(np.array(opt["log_e"])[0])) if cfg.specular else 1.0
     for k in range(K):
-        ndl = np.clip(n @ data.lights[k], 0, None)
-        hv = data.lights[k] + np.array([0, 0, 1.0])
-        hv /= np.linalg.norm(hv)
-        pred = alb_np * ndl[:, None] + (ks * (e + 8) / (8 * math.pi) * np.clip(n @ hv, 0, None) ** e * ndl)[:, None]
         img = np.zeros((H * W, 3))
-        img[m] = pred
-        renders.append(img.reshape(H, W, 3))
+        img[m] = albedo * np.clip(n @ L[k], 0, None)[:, None]
+        renders.append(img.reshape(H, W, 3).astype(np.float32))
     seconds = time.perf_counter() - t0
-    n_wood, _ = woodham(grey, data.lights)
-    metrics = {"seconds": seconds, "iterations": cfg.iterations, "lights": K, "pixels": int(P),
-               "specular_ks": ks, "specular_exponent": e, "options": asdict(cfg)}
+    n_wood, _ = woodham(grey, L)
+    metrics = {"seconds": seconds, "lights": K, "pixels": int(m.sum()), "unconstrained_pixels": int((~ok).sum()),
+               "options": asdict(cfg)}
+    error_map = None
     if data.normal_gt is not None:
         gt = data.normal_gt.reshape(H * W, 3)[m]
-        err = angular_errors_deg(n, gt)
-        err0 = angular_errors_deg(n0, gt)
-        errw = angular_errors_deg(n_wood, gt)
+        err, errw = angular_errors_deg(n, gt), angular_errors_deg(n_wood, gt)
         metrics.update(normal_mae_deg=float(err.mean()), normal_median_deg=float(np.median(err)),
-                       baseline_l2_mae_deg=float(errw.mean()), baseline_l2_median_deg=float(np.median(errw)),
-                       initial_lit_ls_mae_deg=float(err0.mean()))
+                       baseline_l2_mae_deg=float(errw.mean()), baseline_l2_median_deg=float(np.median(errw)))
         emap = np.zeros(H * W)
         emap[m] = err
-        metrics_map = emap.reshape(H, W)
-    else:
-        metrics_map = None
-    return {"normals": normals.reshape(H, W, 3), "albedo": albedo.reshape(H, W, 3), "height": height,
-            "renders": renders, "metrics": metrics, "log": log, "error_map": metrics_map}
+        error_map = emap.reshape(H, W)
+    return {"normals": normals.reshape(H, W, 3), "albedo": alb.reshape(H, W, 3), "height": height,
+            "renders": renders, "metrics": metrics, "log": log, "error_map": error_map}
+
+
+def ps_report(path, data, result):
+    """Input, fit and error for a few lights; normals, ground truth, error map; metrics."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from ._io import atomic_path, tonemap
+    K = len(data.radiance)
+    picks = sorted(set(np.linspace(0, K - 1, min(3, K)).round().astype(int).tolist()))
+    fig, axes = plt.subplots(2, 3 * 2, figsize=(18, 6.5), constrained_layout=True)
+    peak = float(np.percentile(data.radiance[:, data.mask], 99.5)) or 1.0
+    for c, k in enumerate(picks):
+        axes[0, 2 * c].imshow(tonemap(data.radiance[k], 0.9 / peak))
+        axes[0, 2 * c].set_title(f"input: {data.names[k]}", fontsize=9)
+        axes[0, 2 * c + 1].imshow(tonemap(result["renders"][k], 0.9 / peak))
+        axes[0, 2 * c + 1].set_title("fit (Lambertian re-render)", fontsize=9)
+    for ax in axes[0]:
+        ax.axis("off")
+    enc = lambda nn: np.where(data.mask[..., None], (nn + 1) / 2, 1.0)
+    axes[1, 0].imshow(enc(result["normals"]))
+    axes[1, 0].set_title("recovered normals ((n + 1) / 2)", fontsize=9)
+    if data.normal_gt is not None:
+        axes[1, 1].imshow(enc(data.normal_gt))
+        axes[1, 1].set_title("ground-truth normals", fontsize=9)
+        h = axes[1, 2].imshow(np.where(data.mask, result["error_map"], np.nan), cmap="magma", vmin=0,
+                              vmax=max(5.0, float(np.percentile(result["error_map"][data.mask], 99))))
+        axes[1, 2].set_title("angular error (degrees)", fontsize=9)
+        fig.colorbar(h, ax=axes[1, 2], fraction=0.046).set_label("degrees")
+    h = axes[1, 3].imshow(np.where(data.mask, result["height"], np.nan), cmap="viridis")
+    axes[1, 3].set_title("height (Frankot-Chellappa, pixel units)", fontsize=9)
+    fig.colorbar(h, ax=axes[1, 3], fraction=0.046)
+    axes[1, 4].imshow(np.clip(result["albedo"] / max(result["albedo"][data.mask].max(), 1e-12), 0, 1))
+    axes[1, 4].set_title("albedo (RGB, normalised)", fontsize=9)
+    for ax in axes[1, :5]:
+        ax.axis("off")
+    axes[1, 5].axis("off")
+    axes[1, 5].text(0, 1, "\n".join(f"{k}: {v:.4g}" if isinstance(v, float) else f"{k}: {v}"
+                                     for k, v in sorted(result["metrics"].items()) if k != "options"),
+                    va="top", family="monospace", fontsize=8)
+    fig.suptitle(f"bumpfit fit-ps: {data.folder.name} ({K} lights)", fontsize=12)
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=80, format="png")
+    plt.close(fig)

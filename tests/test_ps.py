@@ -1,0 +1,93 @@
+"""fit-ps on small synthetic captures made here in the DiLiGenT layout (tests never depend on
+../shared/data): loading at 16 bits, recovery, robustness to sparse highlights, bad folders."""
+
+import json
+
+import numpy as np
+import pytest
+
+from bumpfit._io import read_exr, write_png16
+from bumpfit.cli import main
+
+
+def make_capture(folder, highlights=False, k=20, size=40, seed=0):
+    rng = np.random.default_rng(seed)
+    folder.mkdir(parents=True)
+    y, x = np.mgrid[0:size, 0:size]
+    cx = (x - size / 2 + 0.5) / (size * 0.45)
+    cy = -(y - size / 2 + 0.5) / (size * 0.45)
+    r2 = cx ** 2 + cy ** 2
+    mask = r2 < 0.9
+    nz = np.sqrt(np.clip(1 - r2, 0, None))
+    n = np.stack([cx, cy, nz], -1)
+    n[~mask] = 0
+    L = rng.normal(size=(k, 3))
+    L[:, 2] = np.abs(L[:, 2]) + 1.0
+    L /= np.linalg.norm(L, axis=1, keepdims=True)
+    E = rng.uniform(0.8, 1.2, (k, 3))
+    albedo = np.array([0.7, 0.5, 0.3])
+    names = []
+    for i in range(k):
+        shade = np.clip(n @ L[i], 0, None)
+        img = shade[..., None] * albedo * E[i]
+        if highlights:          # sparse bright outliers: a tight specular lobe
+            h = (L[i] + [0, 0, 1]) / np.linalg.norm(L[i] + [0, 0, 1])
+            img += (np.clip(n @ h, 0, None) ** 200 * 0.8)[..., None] * E[i]
+        img[~mask] = 0
+        name = f"{i + 1:03d}.png"
+        write_png16(folder / name, np.clip(img / 2.0, 0, 1))
+        names.append(name)
+    # radiance = png / intensity: fold the /2 into the intensities
+    (folder / "filenames.txt").write_text("\n".join(names) + "\n")
+    np.savetxt(folder / "light_directions.txt", L)
+    np.savetxt(folder / "light_intensities.txt", E / 2.0)
+    write_png16(folder / "mask.png", mask.astype(float))
+    import scipy.io
+    scipy.io.savemat(folder / "Normal_gt.mat", {"Normal_gt": n})
+    return folder
+
+
+@pytest.mark.parametrize("highlights,bound", [(False, 0.05), (True, 1.0)])
+def test_fit_ps_recovers_normals(tmp_path, highlights, bound, capsys):
+    cap = make_capture(tmp_path / "cap", highlights=highlights)
+    out = tmp_path / "out"
+    assert main(["fit-ps", str(cap), "--out", str(out), "--no-progress"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    # noise-free Lambert: only 16-bit quantisation remains; with highlights, L1 must still hold
+    assert m["normal_mae_deg"] < bound, m
+    if highlights:
+        assert m["normal_mae_deg"] < 0.5 * m["baseline_l2_mae_deg"]      # far better than Woodham
+    for name in ("normals.exr", "normals.png", "height.exr", "albedo.exr", "report.png", "metrics.json"):
+        assert (out / name).is_file()
+    assert read_exr(out / "normals.exr").shape == (40, 40, 3)
+    assert "normal_mae_deg" in capsys.readouterr().out
+
+
+def test_light_subsets(tmp_path):
+    cap = make_capture(tmp_path / "cap")
+    for spec, n in (("6", 6), ("1,3,5,7", 4)):
+        out = tmp_path / f"o{n}"
+        assert main(["fit-ps", str(cap), "--out", str(out), "--lights", spec, "--no-progress"]) == 0
+        assert json.loads((out / "metrics.json").read_text())["lights"] == n
+
+
+@pytest.mark.parametrize("breaker,message", [
+    (lambda f: (f / "filenames.txt").unlink(), "filenames.txt"),
+    (lambda f: (f / "mask.png").unlink(), "mask.png"),
+    (lambda f: (f / "light_directions.txt").write_text("1 2\n"), "columns"),
+    (lambda f: (f / "light_intensities.txt").write_text("0 0 0\n" * 20), "positive"),
+    (lambda f: (f / "005.png").write_bytes(b"not a png"), "cannot read image"),
+    (lambda f: (f / "010.png").unlink(), "no such image"),
+])
+def test_bad_captures(tmp_path, capsys, breaker, message):
+    cap = make_capture(tmp_path / "cap")
+    breaker(cap)
+    assert main(["fit-ps", str(cap), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0] and "Traceback" not in err[0]
+
+
+def test_bad_light_selection(tmp_path, capsys):
+    cap = make_capture(tmp_path / "cap")
+    assert main(["fit-ps", str(cap), "--out", str(tmp_path / "o"), "--lights", "0,99"]) == 2
+    assert "between 1 and 20" in capsys.readouterr().err
