@@ -352,7 +352,8 @@ def run_bench(out, quick=False, progress=True):
     from tqdm.auto import tqdm
     from ._backend import array_namespace
     from ._io import write_json
-    from ._validate import time_models, write_csv
+    from ._io import write_csv
+    from ._validate import time_models
     T = array_namespace()
     out = Path(out)
     res = {"date": time.strftime("%Y-%m-%d"), "quick": quick, "machine": _machine()}

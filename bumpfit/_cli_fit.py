@@ -92,7 +92,7 @@ def cmd_fit_ps(args):
     from ._outputs import prepare_out_dir
     out = prepare_out_dir(args.out, args.force, resume=False)
     from ._io import write_exr, write_json, write_png
-    from ._outputs import write_log_csv
+    from ._io import write_csv
     from ._ps import PSConfig, fit_ps, load_diligent, ps_report
     data = load_diligent(args.folder, lights=args.lights, progress=not args.no_progress)
     result = fit_ps(data, PSConfig(rounds=args.rounds), progress=not args.no_progress)
@@ -101,7 +101,7 @@ def cmd_fit_ps(args):
     write_exr(out / "height.exr", result["height"].astype(np.float32))
     write_exr(out / "albedo.exr", result["albedo"].astype(np.float32))
     ps_report(out / "report.png", data, result)
-    write_log_csv(out / "log.csv", result["log"])
+    write_csv(out / "log.csv", result["log"])
     m = dict(result["metrics"], folder=str(data.folder), light_selection=args.lights)
     write_json(out / "metrics.json", m)
     for k in ("normal_mae_deg", "normal_median_deg", "baseline_l2_mae_deg", "seconds"):

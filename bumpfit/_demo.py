@@ -90,7 +90,7 @@ def run_demo(args):
     from ._environment import LatLongEnvironment, default_environment
     from ._fit import FitConfig, fit, normal_mae_deg, texel_normals
     from ._io import read_exr, write_exr, write_json
-    from ._outputs import write_log_csv
+    from ._io import write_csv
     from ._report import fit_report
     from ._shader import render, to_numpy
     T = array_namespace()
@@ -141,7 +141,7 @@ def run_demo(args):
     write_exr(out / "height_true.exr", truth.astype(np.float32))
     write_exr(out / "height_fit.exr", result.height.astype(np.float32))
     write_exr(out / "normals_fit.exr", n_fit.astype(np.float32))
-    write_log_csv(out / "log.csv", result.log)
+    write_csv(out / "log.csv", result.log)
     metrics["demo_seconds"] = time.perf_counter() - t0
     metrics["fit_seconds"] = fit_seconds
     fit_report(out / "report.png", targets, result.renders, angles, truth, result.height, result.observed, nerr,

@@ -150,7 +150,19 @@ class Pyramid:
         return D - dr.sum(D * self.mask) / self.count
 
 
-class ShaderProblem:
+class Objective:
+    """What the optimisers need from a problem: ``loss(values, shape)`` (a Dr.Jit scalar) and,
+    for the JAX bridge, the value and gradient at numpy values."""
+
+    def value_and_grad(self, values_np, shape):
+        values = self.T.Float(np.asarray(values_np, np.float32).ravel())
+        dr.enable_grad(values)
+        loss = self.loss(values, shape)
+        dr.backward(loss)
+        return float(loss[0]), np.array(dr.grad(values), dtype=np.float64)
+
+
+class ShaderProblem(Objective):
     """Loss and gradient of the shader's images against the targets, for one resolution."""
 
     def __init__(self, scene, lights, targets, height_scale, cfg: FitConfig, T):
@@ -199,13 +211,6 @@ class ShaderProblem:
     def to_numpy(self, image):
         from ._shader import to_numpy
         return to_numpy(image, self.scene.camera)
-
-    def value_and_grad(self, values_np, shape):
-        values = self.T.Float(np.asarray(values_np, np.float32).ravel())
-        dr.enable_grad(values)
-        loss = self.loss(values, shape)
-        dr.backward(loss)
-        return float(loss[0]), np.array(dr.grad(values), dtype=np.float64)
 
 
 @dataclass

@@ -12,13 +12,14 @@ from dataclasses import replace
 import drjit as dr
 import numpy as np
 
+from ._fit import Objective
 from ._height import HeightField
 from ._shader import trace
 
 KEY = "surface.bsdf.height"
 
 
-class MitsubaProblem:
+class MitsubaProblem(Objective):
     def __init__(self, scene, lights, targets, height_scale, cfg, T):
         self.scene, self.lights, self.cfg, self.T = scene, lights, cfg, T
         self.height_scale = float(height_scale)
@@ -67,10 +68,3 @@ class MitsubaProblem:
 
     def to_numpy(self, image):
         return np.array(image, dtype=np.float32)[..., :3]
-
-    def value_and_grad(self, values_np, shape):
-        values = self.T.Float(np.asarray(values_np, np.float32).ravel())
-        dr.enable_grad(values)
-        loss = self.loss(values, shape)
-        dr.backward(loss)
-        return float(loss[0]), np.array(dr.grad(values), dtype=np.float64)

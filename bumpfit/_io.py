@@ -149,6 +149,20 @@ def write_png(path, image: np.ndarray, exposure: float = 1.0, linear: bool = Tru
     _writing(path, lambda tmp: iio.imwrite(tmp, img, extension=".png"))
 
 
+def write_csv(path, rows) -> None:
+    """Rows of dicts as CSV; the columns are the union of the rows' keys, in first-seen order."""
+    import csv
+    import io
+    keys = []
+    for row in rows:
+        keys += [k for k in row if k not in keys]
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=keys)
+    writer.writeheader()
+    writer.writerows(rows)
+    _writing(path, lambda tmp: Path(tmp).write_text(buf.getvalue()))
+
+
 def write_json(path, obj) -> None:
     def writer(tmp):
         with open(tmp, "w") as f:

@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-import csv
-import io
 import re
 from pathlib import Path
 
 import numpy as np
 
 from ._errors import BumpfitError
-from ._io import atomic_path, write_exr, write_json, write_png
+from ._io import write_csv, write_exr, write_json, write_png
 
 
 # atomic_path's temporaries: ".<final name>.<8 random characters><suffix>"
@@ -42,21 +40,6 @@ def prepare_out_dir(out, force: bool, resume: bool) -> Path:
     return out
 
 
-def write_log_csv(path, rows):
-    keys = []
-    for row in rows:
-        keys += [k for k in row if k not in keys]
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=keys)
-    writer.writeheader()
-    writer.writerows(rows)
-    try:
-        with atomic_path(path) as tmp:
-            Path(tmp).write_text(buf.getvalue())
-    except OSError as e:
-        raise BumpfitError(f"cannot write {path}: {e.strerror or e}") from None
-
-
 def write_fit_outputs(out, result, normals):
     out = Path(out)
     written = []
@@ -68,7 +51,7 @@ def write_fit_outputs(out, result, normals):
         write_exr(out / f"fit_{k:03d}.exr", img)
         write_png(out / f"fit_{k:03d}.png", img)
     written.append(f"fit_000..{len(result.renders) - 1:03d}.exr/.png")
-    write_log_csv(out / "log.csv", result.log)
+    write_csv(out / "log.csv", result.log)
     write_json(out / "metrics.json", result.metrics)
     written += ["log.csv", "metrics.json"]
     return written

@@ -45,3 +45,40 @@ def render_scene(scene, backend="shader", normal_model="tangent", scheme="biline
         img = mi.render(mi.load_dict(scene_dict(scene, normal_model, scheme, integ)), spp=spp, seed=seed)
         return np.array(img, dtype=np.float32)[..., :3]
     raise BumpfitError(f"unknown backend {backend!r}; choose shader or mitsuba")
+
+
+def choose_backend(scene, T, shadow_fraction=0.01):
+    """The shader unless the scene holds light it does not model, and why.
+
+    * environment illumination: with an environment map and a non-zero albedo the diffuse
+      environment light (which the shader omits; it models the mirror lookup only) changes the
+      image, so Mitsuba's path tracer is needed;
+    * cast shadows from the bump: a bump of slope s shadows itself where the light stands less
+      than atan(s) above the tangent plane; if that is true of more than ``shadow_fraction`` of
+      the lit, visible surface for some light, Mitsuba is needed.
+    """
+    import drjit as dr
+    import numpy as np
+    from ._normal_law import scene_bump_statistics
+    from ._shader import light_at, trace
+    if scene.environment is not None and float(np.max(scene.material.albedo)) > 0:
+        return "mitsuba", "mitsuba: the environment lights the diffuse surface, which the shader does not model"
+    if scene.height is None or not scene.lights:
+        return "shader", "shader: no bump to cast shadows and no environment light"
+    _, slope, _ = scene_bump_statistics(scene, T)
+    hits = trace(scene, T, 1)
+    n = np.stack([np.array(c) for c in hits.sp.n], -1)
+    hit = np.array(hits.hit, dtype=bool)
+    worst = 0.0
+    for light in scene.lights:
+        l, _ = light_at(light, hits.sp.p, T)
+        cos = np.sum(n * np.stack([np.array(c) for c in l], -1), -1)
+        lit = hit & (cos > 0)
+        if lit.any():
+            elevation = np.arcsin(np.clip(cos[lit], 0, 1))
+            worst = max(worst, float(np.mean(elevation < np.arctan(slope))))
+    if worst > shadow_fraction:
+        return "mitsuba", (f"mitsuba: the bump (slope up to {slope:.3g}) shadows itself on {100 * worst:.1f}% of the "
+                           f"lit surface (> {100 * shadow_fraction:g}%)")
+    return "shader", (f"shader: the bump's self-shadowing covers {100 * worst:.2f}% of the lit surface "
+                      f"(<= {100 * shadow_fraction:g}%) and there is no environment light")

@@ -4,8 +4,6 @@ derived in :mod:`bumpfit._normal_law`."""
 
 from __future__ import annotations
 
-import csv
-import io
 import math
 import time
 from pathlib import Path
@@ -184,24 +182,11 @@ def first_exceeding(x, y, level):
     return None
 
 
-def write_csv(path, rows):
-    from ._io import atomic_path
-    keys = []
-    for r in rows:
-        keys += [k for k in r if k not in keys]
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=keys)
-    w.writeheader()
-    w.writerows(rows)
-    with atomic_path(path) as tmp:
-        Path(tmp).write_text(buf.getvalue())
-
-
 def validate_normals(out, quick=False, progress=True):
     """Run every sweep; write normal_error.csv, schemes.csv, cubemap.csv, timing.csv,
     normal_error.png and summary.json into ``out``. Returns the summary."""
     from ._backend import array_namespace
-    from ._io import write_json
+    from ._io import write_csv, write_json
     T, T64 = array_namespace(False), array_namespace(True)
     amplitudes = np.logspace(-4, 0, 9 if quick else 17).tolist()
     frequencies = [1, 4, 16] if quick else [1, 2, 4, 8, 16, 32, 64]

@@ -74,12 +74,18 @@ def cmd_render(args):
         from ._normal_law import choose_normal_model, scene_bump_statistics
         model, why = choose_normal_model(*scene_bump_statistics(scene, array_namespace()), args.tolerance)
         print(f"normal model auto -> {why}")
-    image = render_scene(scene, backend=args.backend, normal_model=model, scheme=scheme, spp=args.spp,
+    backend = args.backend
+    if backend == "auto":
+        from ._backend import array_namespace
+        from ._render import choose_backend
+        backend, why = choose_backend(scene, array_namespace())
+        print(f"backend auto -> {why}")
+    image = render_scene(scene, backend=backend, normal_model=model, scheme=scheme, spp=args.spp,
                          seed=args.seed, normalization=args.normalization)
     check_finite(image)
     write_exr(out, image)
     write_png(preview, image, exposure=args.exposure)
-    print(f"wrote {out} and {preview} ({scene.camera.width} x {scene.camera.height}, {args.backend}, "
+    print(f"wrote {out} and {preview} ({scene.camera.width} x {scene.camera.height}, {backend}, "
           f"normal model {model}, scheme {scheme})")
 
 
@@ -166,9 +172,10 @@ def build_parser():
     r.add_argument("--lights", type=_positive_int, default=None, metavar="N",
                    help="write a targets folder for `bumpfit fit`: N images with the light rotated by 360/N "
                         "degrees about the y axis, manifest.json and the true height")
-    r.add_argument("--backend", choices=("shader", "mitsuba"), default="shader",
+    r.add_argument("--backend", choices=("shader", "mitsuba", "auto"), default="shader",
                    help="shader: deterministic Dr.Jit shader, no cast shadows, environment as mirror reflection "
-                        "(default); mitsuba: Mitsuba 3 integrators with bumpfit's BSDF plugin")
+                        "(default); mitsuba: Mitsuba 3 integrators with bumpfit's BSDF plugin; auto: the shader unless the scene "
+                        "has environment light on a diffuse surface or the bump shadows more than 1%% of the lit surface")
     r.add_argument("--normal-model", choices=NORMAL_MODELS, default=None,
                    help="exact: p'_u x p'_v; tangent: Blinn's approximation; lecture: the lecture's sign-flipped "
                         "formula; mitsuba: Mitsuba's built-in bumpmap (mitsuba backend only); auto: the cheapest model "

@@ -77,3 +77,27 @@ def test_auto_choice_keeps_the_measured_error_under_tolerance(T64, amplitude):
     n, d, su, sv = _measure(T64, Sphere(), bump)
     model, _ = choose_normal_model(amplitude, float(np.hypot(su, sv).max()), 1.0, 0.1)
     assert np.degrees(_ang(n[model], n["exact"])).max() <= 0.1
+
+
+def test_backend_auto_rule(T):
+    from dataclasses import replace
+    from bumpfit._environment import LatLongEnvironment, default_environment
+    from bumpfit._render import choose_backend
+    from bumpfit._scene import Material, rotating_light, Camera
+    peel = Scene(surface=Sphere(), height=HeightField(orange_peel(32, 64, seed=0), scale=0.004, T=T),
+                 lights=[rotating_light(30, elevation_deg=20)], camera=Camera(width=32, height=32))
+    assert choose_backend(peel, T)[0] == "shader"
+    env = replace(peel, environment=LatLongEnvironment(default_environment(16, 32), T=T))
+    assert choose_backend(env, T)[0] == "mitsuba"
+    mirror = replace(env, material=Material(albedo=(0, 0, 0), kr=1.0))
+    assert choose_backend(mirror, T)[0] == "shader"           # the shader models the mirror lookup
+    deep = replace(peel, height=HeightField(orange_peel(32, 64, seed=0), scale=0.2, T=T))
+    backend, why = choose_backend(deep, T)
+    assert backend == "mitsuba" and "shadows itself" in why
+
+
+def test_cli_backend_auto(tmp_path, capsys):
+    from bumpfit.cli import main
+    assert main(["render", "scenes/sphere_env.xml", "--out", str(tmp_path / "a.exr"), "--res", "16", "16",
+                 "--backend", "auto", "--spp", "1"]) == 0
+    assert "backend auto -> mitsuba" in capsys.readouterr().out
