@@ -47,15 +47,17 @@ def render_scene(scene, backend="shader", normal_model="tangent", scheme="biline
     raise BumpfitError(f"unknown backend {backend!r}; choose shader or mitsuba")
 
 
-def choose_backend(scene, T, shadow_fraction=0.01):
+def choose_backend(scene, T, shadow_fraction=0.02):
     """The shader unless the scene holds light it does not model, and why.
 
     * environment illumination: with an environment map and a non-zero albedo the diffuse
       environment light (which the shader omits; it models the mirror lookup only) changes the
       image, so Mitsuba's path tracer is needed;
-    * cast shadows from the bump: a bump of slope s shadows itself where the light stands less
-      than atan(s) above the tangent plane; if that is true of more than ``shadow_fraction`` of
-      the lit, visible surface for some light, Mitsuba is needed.
+    * cast shadows from the bump: a bump of slope s can shadow itself only where the light
+      stands less than atan(s) above the tangent plane, and about half of such points are in a
+      shadow; weighting by the shading cos(n, l) turns that into a share of the image's light.
+      If that share exceeds ``shadow_fraction`` (2%) for some light, Mitsuba is needed. Near a
+      sphere's terminator every bump is at risk, but there the shading is dim, hence the weight.
     """
     import drjit as dr
     import numpy as np
@@ -75,10 +77,11 @@ def choose_backend(scene, T, shadow_fraction=0.01):
         cos = np.sum(n * np.stack([np.array(c) for c in l], -1), -1)
         lit = hit & (cos > 0)
         if lit.any():
-            elevation = np.arcsin(np.clip(cos[lit], 0, 1))
-            worst = max(worst, float(np.mean(elevation < np.arctan(slope))))
+            c = np.clip(cos[lit], 0, 1)
+            at_risk = np.arcsin(c) < np.arctan(slope)
+            worst = max(worst, 0.5 * float(np.sum(c * at_risk) / np.sum(c)))
     if worst > shadow_fraction:
-        return "mitsuba", (f"mitsuba: the bump (slope up to {slope:.3g}) shadows itself on {100 * worst:.1f}% of the "
-                           f"lit surface (> {100 * shadow_fraction:g}%)")
-    return "shader", (f"shader: the bump's self-shadowing covers {100 * worst:.2f}% of the lit surface "
+        return "mitsuba", (f"mitsuba: the bump (slope up to {slope:.3g}) shadows itself on about {100 * worst:.1f}% "
+                           f"of the image's light (> {100 * shadow_fraction:g}%)")
+    return "shader", (f"shader: the bump's self-shadowing touches about {100 * worst:.2f}% of the image's light "
                       f"(<= {100 * shadow_fraction:g}%) and there is no environment light")

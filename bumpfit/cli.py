@@ -175,7 +175,8 @@ def build_parser():
     r.add_argument("--backend", choices=("shader", "mitsuba", "auto"), default="shader",
                    help="shader: deterministic Dr.Jit shader, no cast shadows, environment as mirror reflection "
                         "(default); mitsuba: Mitsuba 3 integrators with bumpfit's BSDF plugin; auto: the shader unless the scene "
-                        "has environment light on a diffuse surface or the bump shadows more than 1%% of the lit surface")
+                        "has environment light on a diffuse surface or the bump's self-shadowing touches more than 2%% of the "
+                        "image's light (README)")
     r.add_argument("--normal-model", choices=NORMAL_MODELS, default=None,
                    help="exact: p'_u x p'_v; tangent: Blinn's approximation; lecture: the lecture's sign-flipped "
                         "formula; mitsuba: Mitsuba's built-in bumpmap (mitsuba backend only); auto: the cheapest model "
