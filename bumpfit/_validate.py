@@ -79,6 +79,52 @@ def sweep_models(T, T64, amplitudes, frequencies, precisions=("float64", "float3
     return rows
 
 
+def sweep_mitsuba_bumpmap(T, amplitudes, k=8, grid=(64, 128), n=4000):
+    """Mitsuba's built-in bumpmap against exact (and tangent), same sampled height, bilinear.
+
+    Mitsuba exposes no shading normal directly; for a diffuse nested BSDF of reflectance 1,
+    eval(wo) = max(n' . wo, 0) / pi in the local frame, so three directions 30 degrees apart
+    recover n' (valid while the tilt stays under 60 degrees). The recovery is float32, and
+    costs ~1e-4 rad of precision (differences divided by sin 30)."""
+    import mitsuba as mi
+    from ._geometry import Sphere
+    from ._height import HeightField
+    from ._mitsuba import _bitmap
+    from ._normals import perturbed_normal
+    H, W = grid
+    u = (np.arange(W) + 0.5) / W
+    v = (np.arange(H) + 0.5) / H
+    data = np.sin(2 * np.pi * k * u)[None, :] * np.cos(np.pi * (k / 2) * v)[:, None]
+    sphere = Sphere()
+    rng = np.random.default_rng(4)
+    uu, vv = rng.uniform(0, 1, n), rng.uniform(0.15, 0.85, n)
+    uv = T.Array2(T.Float(uu), T.Float(vv))
+    sp = sphere.point(uv, T)
+    t = math.radians(30)
+    rows = []
+    for a in amplitudes:
+        ms = mi.load_dict({"type": "scene", "s": dict(sphere.mitsuba_dict(), bsdf={
+            "type": "bumpmap", "scale": a,
+            "texture": {"type": "bitmap", "bitmap": _bitmap(data), "raw": True, "filter_type": "bilinear"},
+            "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 1.0}}})})
+        si = ms.ray_intersect(mi.Ray3f(sp.p + 0.5 * sp.n, -sp.n))
+        bsdf, ctx = si.bsdf(), mi.BSDFContext()
+        e = [np.array(bsdf.eval(ctx, si, mi.Vector3f(*w)))[0] * math.pi
+             for w in ((0, 0, 1), (math.sin(t), 0, math.cos(t)), (0, math.sin(t), math.cos(t)))]
+        local = mi.Vector3f(mi.Float((e[1] - e[0] * math.cos(t)) / math.sin(t)),
+                            mi.Float((e[2] - e[0] * math.cos(t)) / math.sin(t)), mi.Float(e[0]))
+        got = _np3(si.to_world(local))
+        hf = HeightField(data, scale=a, T=T)
+        want = {ref: _np3(perturbed_normal(ref, sp, *hf.eval(uv, "bilinear"), sphere.orientation)[0])
+                for ref in ("exact", "tangent")}
+        for name, x, y in (("mitsuba-bumpmap-vs-exact", got, want["exact"]),
+                           ("mitsuba-bumpmap-vs-tangent", got, want["tangent"]),
+                           ("tangent-vs-exact-same-texture", want["tangent"], want["exact"])):
+            rows.append({"surface": "sphere", "band": "latitude 27-153 deg", "precision": "float32", "amplitude": a,
+                         "frequency": k, "model": name, **_stats(_angles(x, y))})
+    return rows
+
+
 def sweep_schemes(T64, amplitude, grid=(64, 128), frequencies=(1, 2, 4, 8, 16, 32, 48, 64)):
     """Each derivative scheme's normal against the analytic derivative's (exact model, float64),
     for a sampled sine of k waves around the sphere on a grid of W columns (Nyquist: W / 2)."""
@@ -192,6 +238,7 @@ def validate_normals(out, quick=False, progress=True):
     frequencies = [1, 4, 16] if quick else [1, 2, 4, 8, 16, 32, 64]
     t0 = time.perf_counter()
     model_rows = sweep_models(T, T64, amplitudes, frequencies)
+    model_rows += sweep_mitsuba_bumpmap(T, [a for a in amplitudes if a <= 0.3][:: 2 if quick else 1])
     scheme_rows = sweep_schemes(T64, 0.01, frequencies=(1, 8, 32, 64) if quick else (1, 2, 4, 8, 16, 32, 48, 64))
     cube_rows = sweep_cubemap(T, resolutions=(8, 64, 512) if quick else (8, 16, 32, 64, 128, 256, 512, 1024),
                               n=20_000 if quick else 200_000)
@@ -253,6 +300,12 @@ def summarise(model_rows, scheme_rows, cube_rows, timing_rows, amplitudes):
     for r in cube_rows:
         s["cubemap"][f"{r['filter']}_{r['resolution']}"] = {k: r[k] for k in ("mean_deg", "max_deg", "predicted_max_deg")}
     s["schemes"] = {f"{r['scheme']}_k{r['frequency']}": r["mean_deg"] for r in scheme_rows}
+    for ref in ("mitsuba-bumpmap-vs-exact", "mitsuba-bumpmap-vs-tangent", "tangent-vs-exact-same-texture"):
+        rows = sorted(_select(model_rows, model=ref), key=lambda r: r["amplitude"])
+        s["models"][ref.replace("-", "_")] = {
+            "fitted_amplitude_exponent": fit_exponent([r["amplitude"] for r in rows if r["mean_deg"] > 1e-2],
+                                                      [r["mean_deg"] for r in rows if r["mean_deg"] > 1e-2]),
+            "by_amplitude": [{"amplitude": r["amplitude"], "mean_deg": r["mean_deg"], "max_deg": r["max_deg"]} for r in rows]}
     return s
 
 

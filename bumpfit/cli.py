@@ -239,6 +239,10 @@ def main(argv=None):
     except KeyboardInterrupt:
         print("bumpfit: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:           # `bumpfit ... | head`: the reader left; no traceback
+        import os
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     return 0
 
 
