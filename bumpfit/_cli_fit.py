@@ -29,6 +29,9 @@ def add_fit_options(p, positive_int, finite_float, iterations):
                    help="normal model of the fit (default: the targets')")
     p.add_argument("--scheme", choices=("backward", "central", "bilinear", "bicubic"), default=None,
                    help="height-derivative scheme (default: the targets')")
+    p.add_argument("--fit-albedo", choices=("none", "constant", "texel"), default=d.fit_albedo,
+                   help="recover the albedo jointly: one RGB value or one per texel (default none: the targets' albedo)")
+    p.add_argument("--fit-specular", action="store_true", help="recover the specular lobe (ks, shininess) jointly")
     p.add_argument("--levels", type=positive_int, default=d.levels,
                    help=f"pyramid levels of the height parametrisation; 1 = plain texels (default {d.levels})")
     p.add_argument("--spp", type=positive_int, default=d.spp, help="Mitsuba backend samples per pixel")
@@ -43,7 +46,8 @@ def config_from_args(args, height_shape, normal_model, scheme):
     return FitConfig(optimizer=args.optimizer, iterations=args.iterations, schedule=schedule, lr=args.lr,
                      smoothness=args.smoothness, loss=args.loss, backend=args.backend,
                      normal_model=args.normal_model or normal_model, scheme=args.scheme or scheme,
-                     spp=args.spp, checkpoint_every=args.checkpoint_every, levels=args.levels).validate()
+                     spp=args.spp, checkpoint_every=args.checkpoint_every, levels=args.levels,
+                     fit_albedo=args.fit_albedo, fit_specular=args.fit_specular).validate()
 
 
 def run_fit(targets, cfg, out, resume, progress=True):

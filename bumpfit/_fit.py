@@ -36,6 +36,8 @@ class FitConfig:
     schedule: tuple = ((64, 128),)        # coarse-to-fine stages (H, W); the pyramid does the rest
     lr: float = 0.02                      # Adam step, in units of height_scale
     lr_decay: bool = False
+    fit_albedo: str = "none"              # none (known) | constant | texel: recovered jointly
+    fit_specular: bool = False            # recover ks and the shininess jointly
     levels: int = 5                       # pyramid levels of the height parametrisation (1: plain texels)
     smoothness: float = 1e-6
     loss: str = "l2"
@@ -57,6 +59,10 @@ class FitConfig:
             raise BumpfitError(f"unknown backend {self.backend!r}; choose shader or mitsuba")
         if self.iterations < len(self.schedule):
             raise BumpfitError(f"need at least one iteration per stage ({len(self.schedule)} stages)")
+        if self.fit_albedo not in ("none", "constant", "texel"):
+            raise BumpfitError(f"--fit-albedo must be none, constant or texel, got {self.fit_albedo!r}")
+        if (self.fit_albedo != "none" or self.fit_specular) and self.optimizer != "adam":
+            raise BumpfitError("joint albedo / specular fitting is implemented for --optimizer adam only")
         if self.levels < 1:
             raise BumpfitError("levels must be at least 1")
         if not self.schedule or any(min(s) < 1 for s in self.schedule):
@@ -150,6 +156,70 @@ class Pyramid:
         return D - dr.sum(D * self.mask) / self.count
 
 
+class MaterialParam:
+    """Albedo (constant or per texel of the final resolution) and specular lobe as one vector of
+    unknowns: log albedo (positive), ks through |.|, log shininess. Starts from grey 0.5, ks 0.05,
+    shininess 20 (or the scene's values for whatever is not fitted)."""
+
+    def __init__(self, material, cfg, shape, wrap_u, T):
+        self.base, self.cfg, self.shape, self.wrap_u, self.T = material, cfg, tuple(shape), wrap_u, T
+        n_albedo = {"none": 0, "constant": 3, "texel": 3 * shape[0] * shape[1]}[cfg.fit_albedo]
+        self.n_albedo = n_albedo
+        self.size = n_albedo + (2 if cfg.fit_specular else 0)
+
+    def initial(self):
+        x = np.zeros(self.size)
+        x[:self.n_albedo] = math.log(0.5)
+        if self.cfg.fit_specular:
+            x[self.n_albedo:] = (0.05, math.log(20.0))
+        return x
+
+    def material(self, m):
+        """A Material whose fitted fields are Dr.Jit expressions of m."""
+        T, cfg = self.T, self.cfg
+        albedo, ks, e = self.base.albedo, self.base.ks, self.base.shininess
+        if cfg.fit_albedo == "constant":
+            albedo = T.Array3(*(dr.exp(dr.gather(T.Float, m, c)) for c in range(3)))
+        elif cfg.fit_albedo == "texel":
+            albedo = AlbedoTexture(self, m)
+        if cfg.fit_specular:
+            ks = dr.abs(dr.gather(T.Float, m, self.n_albedo))
+            e = dr.exp(dr.gather(T.Float, m, self.n_albedo + 1))
+        return _material(albedo, ks, e, self.base.kr)
+
+    def describe(self, m_np, observed):
+        out = {}
+        if self.cfg.fit_albedo == "constant":
+            out["fitted_albedo"] = np.exp(m_np[:3]).tolist()
+        elif self.cfg.fit_albedo == "texel":
+            per_texel = np.exp(m_np[:self.n_albedo]).reshape(-1, 3)
+            keep = observed.ravel() if observed.any() else np.ones(len(per_texel), bool)
+            out["fitted_albedo_mean_observed"] = per_texel[keep].mean(0).tolist()
+        if self.cfg.fit_specular:
+            out["fitted_ks"] = float(abs(m_np[self.n_albedo]))
+            out["fitted_shininess"] = float(np.exp(m_np[self.n_albedo + 1]))
+        return out
+
+
+def _material(albedo, ks, shininess, kr):
+    from ._scene import Material
+    return Material(albedo=albedo, ks=ks, shininess=shininess, kr=kr)
+
+
+class AlbedoTexture:
+    """Per-texel RGB albedo (exp of the unknowns), bilinear over (u, v) like the height."""
+
+    def __init__(self, param, m):
+        T, (H, W) = param.T, param.shape
+        idx = dr.arange(T.UInt, H * W)
+        self.channels = [HeightField.from_values(dr.exp(dr.gather(T.Float, m, idx * 3 + c)), (H, W), 1.0,
+                                                 param.wrap_u, T=T) for c in range(3)]
+        self.T = T
+
+    def eval_rgb(self, uv):
+        return self.T.Array3(*(ch.eval(uv, "bilinear")[0] for ch in self.channels))
+
+
 class Objective:
     """What the optimisers need from a problem: ``loss(values, shape)`` (a Dr.Jit scalar) and,
     for the JAX bridge, the value and gradient at numpy values."""
@@ -191,14 +261,16 @@ class ShaderProblem(Objective):
     def height_field(self, values, shape):
         return HeightField.from_values(values, shape, self.height_scale, self.wrap_u, T=self.T)
 
-    def render(self, values, shape):
+    def render(self, values, shape, material=None):
         scene = replace(self.scene, height=self.height_field(values, shape))
+        if material is not None:
+            scene = replace(scene, material=material)
         return render(scene, normal_model=self.cfg.normal_model, scheme=self.cfg.scheme, lights=self.lights,
                       hits=self.hits, T=self.T)
 
-    def loss(self, values, shape):
+    def loss(self, values, shape, material=None):
         total = 0.0
-        for img, tgt in zip(self.render(values, shape), self.targets):
+        for img, tgt in zip(self.render(values, shape, material), self.targets):
             r = img - tgt
             for c in range(3):
                 total += dr.sum(self.weight * _residual_loss(r[c], self.cfg.loss, self.cfg.huber_delta))
@@ -258,19 +330,21 @@ def normal_mae_deg(a, b, mask):
 CHECKPOINT = "checkpoint.npz"
 
 
-def _save_checkpoint(path, cfg, stage, it, values, adam, log, elapsed, height=None):
-    """values: the optimiser's variables mid-stage; or, at a stage boundary, None plus the
-    composed height that the next stage starts from."""
+def _save_checkpoint(path, cfg, stage, it, variables, adam, log, elapsed, height=None, material=None):
+    """variables/adam: the optimiser's arrays and Adam states by name, mid-stage; or, at a
+    stage boundary, None plus the composed height (and material unknowns) the next stage starts from."""
     from ._io import atomic_path
     payload = {"fingerprint": np.array(cfg.fingerprint()), "stage": np.array(stage), "it": np.array(it),
                "elapsed": np.array(elapsed), "log": np.array(json.dumps(log))}
-    if values is not None:
-        payload["values"] = np.asarray(values, np.float64)
+    for key, value in (variables or {}).items():
+        payload[f"var_{key}"] = np.asarray(value, np.float64)
+    for key, (t, m, v) in (adam or {}).items():
+        payload.update({f"adam_{key}_t": np.array(t), f"adam_{key}_m": np.asarray(m, np.float32),
+                        f"adam_{key}_v": np.asarray(v, np.float32)})
     if height is not None:
         payload["height"] = np.asarray(height, np.float64)
-    if adam is not None:
-        t, m, v = adam
-        payload.update(adam_t=np.array(t), adam_m=np.asarray(m, np.float32), adam_v=np.asarray(v, np.float32))
+    if material is not None:
+        payload["material"] = np.asarray(material, np.float64)
     try:
         with atomic_path(path, suffix=".npz") as tmp:
             with open(tmp, "wb") as f:
@@ -285,26 +359,30 @@ def load_checkpoint(path, cfg):
             data = {k: z[k] for k in z.files}
     except (OSError, ValueError) as e:
         raise BumpfitError(f"cannot read the checkpoint {path}: {e}") from None
-    if str(data["fingerprint"]) != cfg.fingerprint():
+    if str(data.get("fingerprint")) != cfg.fingerprint():
         raise BumpfitError(f"{path} was written with different fit options; rerun with the same options to resume")
-    adam = None
-    if "adam_t" in data:
-        adam = (int(data["adam_t"]), data["adam_m"], data["adam_v"])
-    return {"stage": int(data["stage"]), "it": int(data["it"]), "values": data.get("values"), "adam": adam,
-            "height": data.get("height"), "log": json.loads(str(data["log"])), "elapsed": float(data["elapsed"])}
+    variables = {k[4:]: v for k, v in data.items() if k.startswith("var_")} or None
+    adam = {k[5:-2]: (int(data[k]), data[k[:-2] + "_m"], data[k[:-2] + "_v"]) for k in data
+            if k.startswith("adam_") and k.endswith("_t")} or None
+    return {"stage": int(data["stage"]), "it": int(data["it"]), "values": variables, "adam": adam,
+            "height": data.get("height"), "material": data.get("material"), "log": json.loads(str(data["log"])),
+            "elapsed": float(data["elapsed"])}
 
 
-def _adam_state(opt):
-    t, m, v, _ = opt.state["x"][3]
-    return int(np.array(t).ravel()[0]) if isinstance(t, dr.ArrayBase) else int(t), np.array(m), np.array(v)
+def _adam_states(opt):
+    out = {}
+    for key in opt.keys():
+        t, m, v, _ = opt.state[key][3]
+        out[key] = (int(np.array(t).ravel()[0]) if isinstance(t, dr.ArrayBase) else int(t), np.array(m), np.array(v))
+    return out
 
 
 def _restore_adam(opt, adam, T):
-    t, m, v = adam
-    # drjit 1.5's Adam keeps (value, promoted, lr, (t, m, v, v_max)) per parameter
-    value, promoted, lr, _ = opt.state["x"]
-    opt.state["x"] = (value, promoted, lr, (T.UInt([t]) if isinstance(opt.state["x"][3][0], dr.ArrayBase) else t,
-                                            T.Float(m), T.Float(v), None))
+    for key, (t, m, v) in adam.items():
+        # drjit 1.5's Adam keeps (value, promoted, lr, (t, m, v, v_max)) per parameter
+        value, promoted, lr, (t0, _, _, _) = opt.state[key]
+        opt.state[key] = (value, promoted, lr, (T.UInt([t]) if isinstance(t0, dr.ArrayBase) else t,
+                                                T.Float(m), T.Float(v), None))
 
 
 def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=None, progress=True,
@@ -333,17 +411,23 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
     bar = tqdm(total=cfg.iterations, initial=done, disable=not progress, desc="fit", unit="it",
                dynamic_ncols=True, leave=True)
     t_start = time.perf_counter() - state["elapsed"]
-    coeffs, height = state["values"], state["height"]   # optimiser variables; composed height (D units)
+    # optimiser variables mid-stage (by name); composed height (D units) and material unknowns
+    variables, height, mvalues = state["values"], state["height"], state.get("material")
+    mparam = MaterialParam(scene.material, cfg, tuple(cfg.schedule[-1]), wrap_u, T)
+    if mvalues is None:
+        mvalues = mparam.initial()
     try:
         for s in range(state["stage"], len(cfg.schedule)):
             shape = tuple(cfg.schedule[s])
             mask, _ = observed_mask(problem.hits, lights, shape, wrap_u, cfg.observe, T)
             param = Pyramid(shape, cfg.levels, wrap_u, mask, T)
             truth_s = resample(truth, shape, wrap_u, T) if truth is not None else None
-            resuming = s == state["stage"] and coeffs is not None
+            resuming = s == state["stage"] and variables is not None
             if not resuming:
                 start = np.zeros(shape) if height is None else resample(height, shape, wrap_u, T)
-                coeffs = param.initial(start)
+                variables = {"x": param.initial(start)}
+                if mparam.size:
+                    variables["m"] = mvalues
             start_it = state["it"] if resuming else 0
 
             def record(it, loss, height_of):
@@ -357,29 +441,36 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                 bar.set_postfix(res=row["resolution"], loss=f"{loss:.3e}", refresh=False)
                 bar.update(1)
 
-            def save(it, x, adam):
+            def save(it, vals, adam):
                 if checkpoint:
-                    _save_checkpoint(checkpoint, cfg, s, it, x, adam, log, time.perf_counter() - t_start)
+                    _save_checkpoint(checkpoint, cfg, s, it, vals, adam, log, time.perf_counter() - t_start)
 
-            objective = lambda x: problem.loss(param.compose(x), shape)
+            def objective(v):
+                material = mparam.material(v["m"]) if "m" in v else None
+                return problem.loss(param.compose(v["x"]), shape, material)
             if cfg.optimizer == "adam":
-                coeffs = _run_adam(objective, param, cfg, coeffs, start_it, stage_iters[s],
-                                   state["adam"] if resuming else None, record, save, T)
+                variables = _run_adam(objective, param, cfg, variables, start_it, stage_iters[s],
+                                      state["adam"] if resuming else None, record, save, T)
             else:
-                coeffs = _run_optimistix(objective, param, cfg, coeffs, stage_iters[s], record, T)
+                variables = {"x": _run_optimistix(lambda x: objective({"x": x}), param, cfg, variables["x"],
+                                                  stage_iters[s], record, T)}
+            coeffs = variables["x"]
+            mvalues = variables.get("m", mvalues)
             height = np.array(param.compose(T.Float(coeffs.astype(np.float32))), dtype=np.float64).reshape(shape)
             if s + 1 < len(cfg.schedule) and checkpoint:
                 _save_checkpoint(checkpoint, cfg, s + 1, 0, None, None, log, time.perf_counter() - t_start,
-                                 height=height)
+                                 height=height, material=mvalues)
     finally:
         bar.close()
     shape = tuple(cfg.schedule[-1])
     world = height * height_scale
-    renders = [problem.to_numpy(img) for img in problem.render(T.Float(height.ravel().astype(np.float32)), shape)]
+    fitted_material = mparam.material(T.Float(np.asarray(mvalues, np.float32))) if mparam.size else None
+    renders = [problem.to_numpy(img) for img in
+               problem.render(T.Float(height.ravel().astype(np.float32)), shape, fitted_material)]
     metrics = {"final_loss": log[-1]["loss"] if log else None, "iterations": cfg.iterations,
                "seconds": time.perf_counter() - t_start, "optimizer": cfg.optimizer, "backend": cfg.backend,
                "observed_fraction": float(mask.mean()), "normal_model": cfg.normal_model, "scheme": cfg.scheme,
-               "resolution": f"{shape[0]}x{shape[1]}", "levels": cfg.levels}
+               "resolution": f"{shape[0]}x{shape[1]}", "levels": cfg.levels, **mparam.describe(np.asarray(mvalues), mask)}
     if truth is not None:
         truth_f = resample(truth, shape, wrap_u, T)
         metrics.update(height_metrics(world, truth_f, mask))
@@ -391,30 +482,33 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
     return FitResult(height=world, observed=mask, log=log, metrics=metrics, renders=renders)
 
 
-def _run_adam(objective, param, cfg, coeffs, start_it, n_iters, adam, record, save, T):
+def _run_adam(objective, param, cfg, variables, start_it, n_iters, adam, record, save, T):
+    """Adam over named variables ('x': height coefficients, 'm': material unknowns)."""
     from drjit.opt import Adam
     opt = Adam(lr=cfg.lr)
-    opt["x"] = T.Float(coeffs.astype(np.float32))
+    for key, value in variables.items():
+        opt[key] = T.Float(np.asarray(value, np.float32))
     if adam is not None:
         _restore_adam(opt, adam, T)
+    snapshot = lambda: {k: np.array(opt[k], dtype=np.float64) for k in variables}
     it = start_it
     try:
         while it < n_iters:
             # optionally decay the step to 1/10 over the stage: late steps polish
             opt.set_learning_rate(cfg.lr * 0.1 ** (it / max(n_iters - 1, 1)) if cfg.lr_decay else cfg.lr)
-            loss = objective(opt["x"])
+            loss = objective({k: opt[k] for k in variables})
             dr.backward(loss)
             opt.step()
-            dr.eval(opt["x"])
+            dr.eval(*[opt[k] for k in variables])
             it += 1
             x = opt["x"]
             record(it - 1, float(loss[0]), lambda: np.array(param.compose(x), dtype=np.float64))
             if cfg.checkpoint_every and it % cfg.checkpoint_every == 0 and it < n_iters:
-                save(it, np.array(opt["x"], dtype=np.float64), _adam_state(opt))
+                save(it, snapshot(), _adam_states(opt))
     except KeyboardInterrupt:
-        save(it, np.array(opt["x"], dtype=np.float64), _adam_state(opt))
+        save(it, snapshot(), _adam_states(opt))
         raise
-    return np.array(opt["x"], dtype=np.float64)
+    return snapshot()
 
 
 def _run_optimistix(objective, param, cfg, coeffs, n_iters, record, T):

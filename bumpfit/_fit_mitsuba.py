@@ -12,6 +12,7 @@ from dataclasses import replace
 import drjit as dr
 import numpy as np
 
+from ._errors import BumpfitError
 from ._fit import Objective
 from ._height import HeightField
 from ._shader import trace
@@ -50,7 +51,9 @@ class MitsubaProblem(Objective):
             images.append(mi.render(ms, params, spp=self.cfg.spp, seed=seed))
         return images
 
-    def loss(self, values, shape):
+    def loss(self, values, shape, material=None):
+        if material is not None:
+            raise BumpfitError("joint albedo / specular fitting is implemented for the shader backend only")
         from ._fit import _residual_loss
         self.evaluations += 1
         total = 0.0
@@ -63,7 +66,7 @@ class MitsubaProblem(Objective):
             data += self.cfg.smoothness * dr.mean(du * du + dv * dv)
         return data
 
-    def render(self, values, shape):
+    def render(self, values, shape, material=None):
         return self._render_all(values, shape, 10_000 + self.evaluations)
 
     def to_numpy(self, image):

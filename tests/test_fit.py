@@ -115,7 +115,7 @@ def test_checkpoint_with_other_options_is_refused(T, tmp_path):
     ckpt = tmp_path / "c.npz"
     cfg = FitConfig(iterations=20, schedule=((8, 16),), checkpoint_every=5)
     F = pytest.importorskip("bumpfit._fit")
-    F._save_checkpoint(ckpt, cfg, 0, 5, np.zeros(8 * 16), None, [], 1.0)
+    F._save_checkpoint(ckpt, cfg, 0, 5, {"x": np.zeros(8 * 16)}, None, [], 1.0)
     with pytest.raises(BumpfitError, match="different fit options"):
         load_checkpoint(ckpt, replace(cfg, lr=0.5))
 
@@ -137,3 +137,26 @@ def test_parse_schedule():
     for bad in ("16", "0x4", "axb", ""):
         with pytest.raises(BumpfitError):
             parse_schedule(bad)
+
+
+def test_joint_albedo_and_specular_recovery(T):
+    """Albedo and the specular lobe, started from grey 0.5 and ks 0.05, recovered with D."""
+    scene, lights, _, truth = tiny_problem(T, ks=0.0)
+    truth_scene = replace(scene, height=HeightField(truth / 0.01, scale=0.01, T=T),
+                          material=Material(albedo=(0.7, 0.5, 0.3), ks=0.3, shininess=40))
+    targets = [to_numpy(i, scene.camera) for i in render(truth_scene, lights=lights, T=T)]
+    start = replace(scene, material=Material(albedo=(0.5, 0.5, 0.5), ks=0.0, shininess=40))
+    cfg = FitConfig(iterations=1000, schedule=((16, 32),), levels=3, fit_albedo="constant", fit_specular=True)
+    m = fit(start, lights, targets, 0.01, cfg, truth=truth, T=T, progress=False).metrics
+    # noise-free targets from the same model: everything is identifiable; 1% is far from the start
+    assert np.allclose(m["fitted_albedo"], (0.7, 0.5, 0.3), rtol=0.01), m
+    assert m["fitted_ks"] == pytest.approx(0.3, rel=0.02) and m["fitted_shininess"] == pytest.approx(40, rel=0.05)
+    # the height converges more slowly when the albedo moves with it (seen 0.104 after 400
+    # iterations, 0.070 after 1000, against 0.02 after 300 with the albedo known)
+    assert m["height_rel_rmse"] < 0.1
+
+
+def test_joint_fitting_needs_adam():
+    from bumpfit._errors import BumpfitError
+    with pytest.raises(BumpfitError, match="adam"):
+        FitConfig(optimizer="lbfgs", fit_albedo="constant").validate()
