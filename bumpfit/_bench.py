@@ -312,6 +312,11 @@ def _markdown(res):
         nm = s.get("normal_mae_deg")
         lines.append(f"| {name} | {s['height_rel_rmse']:.4f} | {nm:.3f} |" if nm is not None else f"| {name} | {s['height_rel_rmse']:.4f} | - |")
         lines[-1] += f" {s['seconds']:.1f} | {s['iterations']} |"
+    lines += ["", "| per-point cost (ns, median, compile excluded) | |", "|---|---|"]
+    lines += [f"| {r['what']} | {r['ns_per_normal']:.2f} |" for r in res["normal_models"]]
+    lines += ["", "Derivative schemes, mean normal error against the analytic derivative (deg; sine of k waves on a "
+              "64 x 128 grid, amplitude 0.01): " + "; ".join(f"{r['scheme']} k={r['frequency']}: {r['mean_deg']:.3g}"
+                                                           for r in res["scheme_errors"]) + "."]
     lines += ["", "Scaling exponents (time per iteration ~ x^e): " + ", ".join(f"{k} {v:.2f}" for k, v in res["scaling_exponents"].items() if v is not None) + "."]
     return "\n".join(lines) + "\n"
 
@@ -363,6 +368,8 @@ def run_bench(out, quick=False, progress=True):
     res["forward_equal_error"] = _equal_error(fwd_rows)
     steps.update()
     res["normal_models"] = time_models(T, n=200_000 if quick else 2_000_000)
+    from ._validate import sweep_schemes
+    res["scheme_errors"] = sweep_schemes(array_namespace(True), 0.01, frequencies=(4, 16) if quick else (2, 8, 32))
     steps.update()
     curves, summary, observed = fitting(T, quick)
     res["fit_curves"], res["fit_summary"], res["observed_fraction"] = curves, summary, observed

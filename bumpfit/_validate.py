@@ -197,6 +197,12 @@ def time_models(T, n=2_000_000):
         first, med = _time(lambda: perturbed_normal(model, sp, d, d_u, d_v, sphere.orientation)[0])
         rows.append({"what": f"normal model {model} (normalize)", "n": n, "first_call_s": first, "median_s": med,
                      "ns_per_normal": med / n * 1e9})
+    from ._height import HeightField
+    hf = HeightField(np.random.default_rng(4).normal(size=(64, 128)), scale=0.01, T=T)
+    for scheme in ("backward", "central", "bilinear", "bicubic"):
+        first, med = _time(lambda: hf.eval(uv, scheme))
+        rows.append({"what": f"height derivatives, {scheme}", "n": n, "first_call_s": first, "median_s": med,
+                     "ns_per_normal": med / n * 1e9})
     raw = unnormalized_normal("tangent", sp, d, d_u, d_v, sphere.orientation)
     dr.eval(raw)
     first, med = _time(lambda: raw * dr.rsqrt(dr.squared_norm(raw)))

@@ -168,6 +168,5 @@ def test_mitsuba_height_gradient_matches_finite_differences(T, model):
     g = f(x0, grad=True)
     t = np.random.default_rng(2).normal(size=x0.size)
     t /= np.linalg.norm(t)
-    eps = 1e-2
-    fd = (f(x0 + eps * t) - f(x0 - eps * t)) / (2 * eps)
+    fd = central_difference(f, x0, t, 1e-2)     # float32 inputs: the step of the docstring
     assert abs(g @ t - fd) < 0.01 * abs(fd), (g @ t, fd)
