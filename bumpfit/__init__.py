@@ -24,6 +24,6 @@ __all__ = [
     "Quad", "SCHEMES", "Scene", "SineBump", "Sphere", "WaveBump", "array_namespace",
     "default_environment", "fit", "init", "load_scene", "load_targets", "orange_peel",
     "perturbed_normal", "procedural_height", "read_exr", "read_image", "reflect", "render",
-    "render_mitsuba", "scene_dict", "to_numpy", "unnormalized_normal", "write_exr", "write_png",
+    "render_mitsuba", "rotating_light", "scene_dict", "to_numpy", "unnormalized_normal", "write_exr", "write_png",
     "write_targets",
 ]

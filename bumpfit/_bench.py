@@ -4,7 +4,6 @@ are reported apart from the median of at least five steady-state repeats."""
 
 from __future__ import annotations
 
-import json
 import math
 import platform
 import time
@@ -102,7 +101,6 @@ def fitting(T, quick):
         name = "bumpfit adam, mitsuba backend, 4 spp"
         curves[name] = [(row["seconds"], row["height_rel_rmse"]) for row in r.log if row.get("height_rel_rmse") is not None]
         summary[name] = {k: r.metrics[k] for k in ("height_rel_rmse", "normal_mae_deg", "seconds", "iterations")}
-    rec_trace = []
     h, log = mitsuba_recipe(flat, lights, targets, truth.shape, 0.01, iterations=40 if quick else 200, T=T,
                             on_iteration=lambda it, s, hw: height_metrics(hw, truth, mask) if (it + 1) % 10 == 0 else None)
     name = "peer: Mitsuba recipe (bumpmap, direct 4 spp, Adam)"
@@ -124,7 +122,6 @@ def ratios(curves, summary):
     t_rec, e_rec = rec[-1]
     at_t = [e for t, e in ours if t <= t_rec]
     ours_at_equal_time = at_t[-1] if at_t else ours[0][1]
-    reach = [t for t, e in ours if e <= e_rec]
     rec_best = min(e for _, e in rec)
     ours_to_rec_best = next((t for t, e in ours if e <= rec_best), None)
     rec_to_ours_final = next((t for t, e in rec if e <= ours[-1][1]), None)
@@ -302,7 +299,7 @@ def _markdown(res):
     lines = [f"Measured {res['date']} on {res['machine']} (`bumpfit bench{' --quick' if res['quick'] else ''}`, one process).", "",
              "| comparison (same run) | result |", "|---|---|",
              f"| bumpfit default fit vs Mitsuba's recipe, at the recipe's wall time ({r['recipe_seconds']:.1f} s) | height error ratio {r['height_error_ratio_at_equal_time']:.3f} ({r['bumpfit_error_at_that_time']:.4f} vs {r['recipe_final_error']:.4f}) |",
-             f"| time for bumpfit to reach the recipe's best error | "
+             "| time for bumpfit to reach the recipe's best error | "
              + (f"{r['time_ratio_to_reach_recipe_best_error']:.3f} x the recipe's time |" if r["time_ratio_to_reach_recipe_best_error"] else "n/a |"),
              f"| the recipe reaching bumpfit's final error ({r['bumpfit_final_error']:.4f}) | {'yes' if r['recipe_reaches_bumpfit_final_error'] else 'never (it plateaus)'} |",
              f"| shader vs Mitsuba at equal image error | {res['forward_equal_error']} |",

@@ -51,7 +51,6 @@ def config_from_args(args, height_shape, normal_model, scheme):
 
 
 def run_fit(targets, cfg, out, resume, progress=True):
-    from dataclasses import replace
     from ._fit import CHECKPOINT, fit, texel_normals
     from ._outputs import write_fit_outputs
     from ._backend import array_namespace

@@ -19,7 +19,6 @@ def face_coords(d, T):
     ax, ay, az = dr.abs(d.x), dr.abs(d.y), dr.abs(d.z)
     is_x = (ax >= ay) & (ax >= az)
     is_y = ~is_x & (ay >= az)
-    is_z = ~is_x & ~is_y
     pos_x, pos_y, pos_z = d.x > 0, d.y > 0, d.z > 0
     face = dr.select(is_x, dr.select(pos_x, 0, 1), dr.select(is_y, dr.select(pos_y, 2, 3), dr.select(pos_z, 4, 5)))
     face = T.UInt(face)

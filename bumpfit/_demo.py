@@ -8,10 +8,8 @@ against the bump map as the light moves) are written.
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, replace
-from pathlib import Path
 
 import numpy as np
 
@@ -88,7 +86,7 @@ def run_demo(args):
     init(args.device, args.threads)
     from ._backend import array_namespace
     from ._environment import LatLongEnvironment, default_environment
-    from ._fit import FitConfig, fit, normal_mae_deg, texel_normals
+    from ._fit import FitConfig, fit, texel_normals
     from ._io import read_exr, write_exr, write_json
     from ._io import write_csv
     from ._report import fit_report

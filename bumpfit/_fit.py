@@ -23,7 +23,7 @@ import numpy as np
 from ._errors import BumpfitError
 from ._height import HeightField
 from ._observe import ObservePolicy, observed_mask
-from ._shader import render, shade_normals, trace
+from ._shader import render, trace
 
 OPTIMIZERS = ("adam", "lbfgs", "ncg")
 LOSSES = ("l2", "l1", "huber")

@@ -10,8 +10,6 @@ reflectance is the shader's Lambert + Blinn-Phong, plus a delta mirror lobe of w
 
 from __future__ import annotations
 
-import math
-
 import drjit as dr
 import numpy as np
 

@@ -75,7 +75,6 @@ def choose_normal_model(amplitude, max_slope, radius, tolerance_deg=0.1):
 
 def scene_bump_statistics(scene, T, samples=200_000):
     """Max |d| and max surface slope |grad d| of a scene's height over the surface."""
-    import drjit as dr
     from ._geometry import Sphere
     rng = np.random.default_rng(0)
     u, v = rng.uniform(0, 1, samples), rng.uniform(0.02, 0.98, samples)

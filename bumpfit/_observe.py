@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import drjit as dr
 import numpy as np
 
 from ._shader import light_at

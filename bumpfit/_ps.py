@@ -17,7 +17,6 @@ integrated into ``height.exr`` by Frankot-Chellappa for output; the normals come
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path

@@ -59,7 +59,6 @@ def choose_backend(scene, T, shadow_fraction=0.02):
       If that share exceeds ``shadow_fraction`` (2%) for some light, Mitsuba is needed. Near a
       sphere's terminator every bump is at risk, but there the shading is dim, hence the weight.
     """
-    import drjit as dr
     import numpy as np
     from ._normal_law import scene_bump_statistics
     from ._shader import light_at, trace

@@ -123,7 +123,7 @@ def cmd_render_targets(args):
 
 def cmd_envmap(args):
     from ._environment import default_environment
-    from ._io import write_exr, write_png
+    from ._io import write_exr
     out = Path(args.out)
     _check_output(out, args.force)
     img = default_environment(args.res[1], args.res[0])
@@ -152,7 +152,7 @@ def cmd_bench(args):
     out = prepare_out_dir(args.out, args.force, resume=False)
     init(args.device, args.threads)
     from ._bench import run_bench
-    res = run_bench(out, quick=args.quick, progress=not args.no_progress)
+    run_bench(out, quick=args.quick, progress=not args.no_progress)
     print((out / "bench.md").read_text())
     print(f"wrote bench.json, bench.md, forward.csv, normal_models.csv, scaling.csv, fit.csv, forward_pareto.png, "
           f"pareto.png, scaling.png to {out}/")

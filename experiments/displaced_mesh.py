@@ -62,8 +62,6 @@ def main():
                             "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.8, 0.8, 0.8]}}}
             mesh = np.array(mi.render(mi.load_dict(d), spp=args.spp, seed=1))[..., :3]
         g_b, g_m = bump.mean(-1), mesh.mean(-1)
-        cover_b, cover_m = g_b > 0, g_m > 0
-        smooth = bf.trace(replace(scene, height=None), T) if hasattr(bf, "trace") else None
         from bumpfit._shader import trace
         hit = np.array(trace(replace(scene, height=None), T).hit, dtype=bool).reshape(args.res, args.res)
         band = ndimage.binary_dilation(hit, iterations=3) & ~ndimage.binary_erosion(hit, iterations=3)

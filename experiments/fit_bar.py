@@ -26,7 +26,6 @@ def main():
     args = ap.parse_args()
     import bumpfit as bf
     bf.init()
-    import drjit as dr
     from bumpfit._baselines import mitsuba_recipe
     from bumpfit._fit import height_metrics, normal_mae_deg, texel_normals
     from bumpfit._observe import observed_mask
@@ -69,7 +68,6 @@ def main():
         fit_report(out / f"bumpfit_{name}.png", targets, r.renders, [0, 45, 90, 135, 180, 225, 270, 315][:len(targets)],
                    truth, r.height, r.observed, nerr, r.log, {k: v for k, v in m.items() if k != "trace"},
                    f"bumpfit default fit on {name.replace('_', ' ')}")
-        rec = []
         h, log = mitsuba_recipe(flat, lights, targets, D.shape, scale, iterations=args.recipe_iterations, T=T,
                                 on_iteration=lambda it, s, h: evaluate(h) if (it + 1) % 10 == 0 else None)
         mr = evaluate(h)

@@ -1,10 +1,7 @@
 """The fit: the JAX bridge, convergence on a tiny scene, checkpoint and resume, the CLI."""
 
-import json
 from dataclasses import replace
-from pathlib import Path
 
-import drjit as dr
 import numpy as np
 import pytest
 

@@ -11,7 +11,7 @@ import drjit as dr
 import numpy as np
 import pytest
 
-from bumpfit._geometry import Quad, Sphere
+from bumpfit._geometry import Sphere
 from bumpfit._height import HeightField, orange_peel
 from bumpfit._scene import Camera, Material, PointLight, Scene, rotating_light
 from bumpfit._shader import render

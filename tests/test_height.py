@@ -1,7 +1,5 @@
 """Height-field interpolation and derivative schemes against analytic functions."""
 
-import math
-
 import numpy as np
 import pytest
 

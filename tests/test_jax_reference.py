@@ -2,8 +2,6 @@
 the per-pixel shading written in JAX (float64) for small inputs. Dr.Jit's values and gradients
 must agree with JAX's (jax.grad and jax.jvp)."""
 
-import math
-
 import drjit as dr
 import numpy as np
 import pytest

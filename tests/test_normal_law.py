@@ -1,8 +1,6 @@
 """The derived error law of the tangent-plane approximation, pinned on a few configurations, so
 that a regression in any normal model fails; and the auto rule that uses it."""
 
-import math
-
 import numpy as np
 import pytest
 

@@ -1,8 +1,5 @@
 """Normal models against analytic answers and against each other."""
 
-import math
-
-import drjit as dr
 import numpy as np
 import pytest
 

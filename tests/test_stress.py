@@ -12,7 +12,7 @@ import pytest
 from bumpfit._cubemap import NormalizationCubeMap
 from bumpfit._environment import LatLongEnvironment, default_environment
 from bumpfit._geometry import Quad, Sphere
-from bumpfit._height import HeightField, SineBump, orange_peel
+from bumpfit._height import HeightField, orange_peel
 from bumpfit._scene import Camera, DirectionalLight, Material, PointLight, Scene, rotating_light
 from bumpfit._shader import render, shade_normals, to_numpy, trace
 
