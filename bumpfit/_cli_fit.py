@@ -75,6 +75,13 @@ def cmd_fit(args):
     out = prepare_out_dir(args.out, args.force, args.resume)
     init(args.device, args.threads)
     targets = load_targets(args.targets)
+    if args.scene:              # override the manifest's surface, material and camera (not the lights)
+        from dataclasses import replace
+        from ._xml import load_scene
+        scene, _ = load_scene(args.scene)
+        cam = replace(scene.camera, width=targets.scene.camera.width, height=targets.scene.camera.height)
+        targets = replace(targets, scene=replace(targets.scene, surface=scene.surface, material=scene.material,
+                                                 camera=cam, environment=scene.environment))
     cfg = config_from_args(args, targets.height_shape, targets.normal_model, targets.scheme)
     result, written = run_fit(targets, cfg, out, args.resume)
     _summary(result.metrics, out, written)
@@ -124,6 +131,8 @@ def add_commands(sub, add_device_options, positive_int, finite_float):
                                    "`bumpfit render SCENE --lights N --out DIR` writes).")
     f.add_argument("--targets", required=True, help="targets folder (images + manifest.json)")
     f.add_argument("--out", required=True, help="output folder (must not exist, unless --force or --resume)")
+    f.add_argument("--scene", default=None, help="a scene XML whose surface, material, camera and environment replace "
+                                                 "the manifest's (the lights stay the targets')")
     add_fit_options(f, positive_int, finite_float, iterations=600)
     f.add_argument("--resume", action="store_true", help="continue an interrupted fit in --out from its checkpoint")
     f.add_argument("--force", action="store_true", help="write into an existing output folder")

@@ -45,6 +45,19 @@ def test_fit_cli_writes_every_output(targets, tmp_path, capsys):
     assert (out / "metrics.json").read_bytes() == before
 
 
+def test_fit_scene_override(targets, tmp_path):
+    out = tmp_path / "fit"
+    assert main(["fit", "--targets", str(targets), "--out", str(out), "--iterations", "5",
+                 "--scene", "scenes/orange.xml"]) == 0
+    assert (out / "metrics.json").is_file()
+
+
+def test_demo_with_an_envmap_file(tmp_path):
+    out = tmp_path / "demo"
+    assert main(["demo", "--quick", "--out", str(out), "--no-progress", "--envmap", "scenes/default_env.exr"]) == 0
+    assert (out / "report.png").is_file()
+
+
 def test_demo_quick(tmp_path, capsys):
     out = tmp_path / "demo"
     assert main(["demo", "--quick", "--out", str(out), "--no-progress", "--seed", "3"]) == 0
