@@ -87,6 +87,7 @@ def run_demo(args):
     from ._backend import array_namespace
     from ._environment import LatLongEnvironment, default_environment
     from ._fit import FitConfig, fit, texel_normals
+    from ._normals import angular_errors_deg
     from ._io import read_exr, write_exr, write_json
     from ._io import write_csv
     from ._report import fit_report
@@ -119,7 +120,7 @@ def run_demo(args):
 
     n_fit = texel_normals(scene, result.height, "tangent", "bicubic", T)
     n_true = texel_normals(scene, truth, "tangent", "bicubic", T)
-    nerr = np.degrees(np.arctan2(np.linalg.norm(np.cross(n_fit, n_true), axis=-1), np.sum(n_fit * n_true, -1)))
+    nerr = angular_errors_deg(n_fit, n_true)
     metrics = dict(result.metrics, seed=args.seed, lights=args.lights, demo_seconds=None)
 
     # the lecture's point: baked photo versus bump map as the light moves

@@ -320,9 +320,8 @@ def texel_normals(scene, height_world, model, scheme, T):
 def normal_mae_deg(a, b, mask):
     if not mask.any():
         return None
-    cross = np.linalg.norm(np.cross(a, b), axis=-1)
-    ang = np.degrees(np.arctan2(cross, np.sum(a * b, -1)))
-    return float(ang[mask].mean())
+    from ._normals import angular_errors_deg
+    return float(angular_errors_deg(a, b)[mask].mean())
 
 
 # --- the driver -------------------------------------------------------------------------------

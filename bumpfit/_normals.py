@@ -14,6 +14,7 @@ orientation) makes every model point outwards.
 from __future__ import annotations
 
 import drjit as dr
+import numpy as np
 
 from ._errors import BumpfitError
 
@@ -23,6 +24,13 @@ MODELS = ("exact", "tangent", "lecture")
 # a sphere pole where p_u = 0; the unperturbed normal is used there instead.
 _DEGENERATE = 1e-12
 _POLE = 1e-8           # |p_u|^2 / |p_v|^2 below this counts as the pole (theta < ~5e-5 rad)
+
+
+def angular_errors_deg(a, b):
+    """Angles between rows of two numpy (..., 3) arrays, in degrees, via atan2(|a x b|, a . b):
+    arccos loses half the digits near zero, and the ratio makes lengths irrelevant."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, -1)))
 
 
 def unnormalized_normal(model: str, sp, d, d_u, d_v, orientation: float):

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ._errors import BumpfitError
+from ._normals import angular_errors_deg
 
 
 @dataclass
@@ -116,12 +117,6 @@ def load_diligent(folder, lights=None, progress=True) -> PSData:
         raise BumpfitError(f"{mpath} selects no pixel")
     return PSData(radiance=np.stack(imgs), lights=L[idx] / norms[idx, None], mask=mask, normal_gt=gt,
                   names=[names[k] for k in idx], folder=folder)
-
-
-def angular_errors_deg(a, b):
-    a = a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), 1e-12)
-    b = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-12)
-    return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, -1)))
 
 
 def woodham(I_grey, L):

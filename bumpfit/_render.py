@@ -26,16 +26,8 @@ def render_scene(scene, backend="shader", normal_model="tangent", scheme="biline
         from ._shader import render, to_numpy
         ss = max(1, math.ceil(math.sqrt(spp)))
         imgs = render(scene, normal_model=normal_model, scheme=scheme, supersample=ss,
-                      normalizer=make_normalizer(normalization))
-        # the environment term is inside every per-light image: count it once
-        total = to_numpy(imgs[0], scene.camera)
-        if len(imgs) > 1:
-            env_only = 0
-            if scene.environment is not None:
-                env_only = to_numpy(render(scene, normal_model=normal_model, scheme=scheme, supersample=ss,
-                                           normalizer=make_normalizer(normalization), lights=[])[0], scene.camera)
-            total = sum(to_numpy(i, scene.camera) for i in imgs) - (len(imgs) - 1) * env_only
-        return total.astype(np.float32)
+                      normalizer=make_normalizer(normalization), environment_in="first")
+        return sum(to_numpy(i, scene.camera) for i in imgs).astype(np.float32)
     if backend == "mitsuba":
         import mitsuba as mi
         from ._mitsuba import scene_dict

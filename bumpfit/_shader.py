@@ -157,11 +157,13 @@ def pixel_average(x, hits):
 
 
 def render(scene, *, normal_model="tangent", scheme="bilinear", normalizer=None, supersample=1,
-           lights=None, T=None, hits=None):
+           lights=None, T=None, hits=None, environment_in="every"):
     """Render one image per light: a list of Dr.Jit Array3 (pixel-major, row 0 at the top).
 
     With ``lights`` None the scene's lights are used; with no lights at all the environment
-    alone is rendered (one image).
+    alone is rendered (one image). ``environment_in``: "every" image carries the environment
+    term (each is a photograph under one light), or only the "first" (so that the images sum
+    to the scene lit by all its lights at once).
     """
     from ._backend import array_namespace
     T = T or array_namespace()
@@ -170,9 +172,9 @@ def render(scene, *, normal_model="tangent", scheme="bilinear", normalizer=None,
     env = environment_term(scene, hits, normal, T)
     lights = scene.lights if lights is None else lights
     images = []
-    for light in lights or [None]:
+    for k, light in enumerate(lights or [None]):
         radiance = shade(scene, hits, normal, light, T) if light is not None else dr.zeros(T.Array3, dr.width(normal.x))
-        if env is not None:
+        if env is not None and (k == 0 or environment_in == "every"):
             radiance = radiance + env
         images.append(pixel_average(radiance, hits))
     return images

@@ -11,14 +11,10 @@ from pathlib import Path
 import drjit as dr
 import numpy as np
 
+from ._normals import angular_errors_deg
 from ._normal_law import choose_normal_model, lecture_error_rad, tangent_error_rad
 
 BANDS = {"equator": (0.4, 0.6), "mid-latitude": (0.15, 0.35), "near-pole": (0.01, 0.06)}
-
-
-def _angles(a, b):
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, -1)))
 
 
 def _np3(v):
@@ -65,14 +61,14 @@ def sweep_models(T, T64, amplitudes, frequencies, precisions=("float64", "float3
                         law_l = np.degrees(lecture_error_rad(su, sv, d_np / r if surface_name == "sphere" else 0.0))
                         flip = np.degrees(lecture_error_rad(su, sv))      # the sign flip alone
                         for model, law in (("tangent", law_t), ("lecture", law_l)):
-                            err = _angles(normals[model], normals["exact"])
+                            err = angular_errors_deg(normals[model], normals["exact"])
                             rows.append({"surface": surface_name, "band": band, "precision": precision,
                                          "amplitude": a, "frequency": k, "model": model,
                                          "max_slope": float(slope.max()), **_stats(err),
                                          "law_mean_deg": float(np.mean(law)), "law_max_deg": float(np.max(law)),
                                          "sign_flip_mean_deg": float(np.mean(flip)) if model == "lecture" else None})
                         choice, _ = choose_normal_model(a, float(slope.max()), None if surface_name == "polygon" else 1.0)
-                        auto_err = _angles(normals[choice], normals["exact"])
+                        auto_err = angular_errors_deg(normals[choice], normals["exact"])
                         rows.append({"surface": surface_name, "band": band, "precision": precision, "amplitude": a,
                                      "frequency": k, "model": f"auto->{choice}", "max_slope": float(slope.max()),
                                      **_stats(auto_err), "law_mean_deg": None, "law_max_deg": None})
@@ -121,7 +117,7 @@ def sweep_mitsuba_bumpmap(T, amplitudes, k=8, grid=(64, 128), n=4000):
                            ("mitsuba-bumpmap-vs-tangent", got, want["tangent"]),
                            ("tangent-vs-exact-same-texture", want["tangent"], want["exact"])):
             rows.append({"surface": "sphere", "band": "latitude 27-153 deg", "precision": "float32", "amplitude": a,
-                         "frequency": k, "model": name, **_stats(_angles(x, y))})
+                         "frequency": k, "model": name, **_stats(angular_errors_deg(x, y))})
     return rows
 
 
@@ -145,7 +141,7 @@ def sweep_schemes(T64, amplitude, grid=(64, 128), frequencies=(1, 2, 4, 8, 16, 3
         for scheme in ("backward", "central", "bilinear", "bicubic"):
             n = _np3(perturbed_normal("exact", sp, *hf.eval(uv, scheme), sphere.orientation)[0])
             rows.append({"scheme": scheme, "frequency": k, "nyquist_fraction": k / (W / 2), "amplitude": amplitude,
-                         **_stats(_angles(n, ref))})
+                         **_stats(angular_errors_deg(n, ref))})
     return rows
 
 
@@ -157,7 +153,7 @@ def sweep_cubemap(T, resolutions=(8, 16, 32, 64, 128, 256, 512, 1024), n=200_000
     for res in resolutions:
         for bilinear in (False, True):
             got = _np3(NormalizationCubeMap(res, bilinear=bilinear, T=T).lookup(w))
-            rows.append({"resolution": res, "filter": "bilinear" if bilinear else "nearest", **_stats(_angles(got, v)),
+            rows.append({"resolution": res, "filter": "bilinear" if bilinear else "nearest", **_stats(angular_errors_deg(got, v)),
                          "max_length_error": float(np.abs(np.linalg.norm(got, axis=-1) - 1).max()),
                          "predicted_max_deg": math.degrees(math.sqrt(2) / res) if not bilinear else None})
     return rows

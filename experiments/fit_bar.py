@@ -28,6 +28,7 @@ def main():
     bf.init()
     from bumpfit._baselines import mitsuba_recipe
     from bumpfit._fit import height_metrics, normal_mae_deg, texel_normals
+    from bumpfit._normals import angular_errors_deg
     from bumpfit._observe import observed_mask
     from bumpfit._report import fit_report
     from bumpfit._shader import trace
@@ -64,7 +65,7 @@ def main():
         results[f"bumpfit_{name}"] = m
         print(f"bumpfit on {name}: height_rel_rmse {m['height_rel_rmse']:.4f}, normal_mae_deg "
               f"{m['normal_mae_deg']:.4f}, {m['seconds']:.1f} s ({1000 * m['seconds_per_iteration']:.1f} ms/it)")
-        nerr = np.degrees(np.arccos(np.clip(np.sum(texel_normals(scene, r.height, "tangent", "bilinear", T) * n_true, -1), -1, 1)))
+        nerr = angular_errors_deg(texel_normals(scene, r.height, "tangent", "bilinear", T), n_true)
         fit_report(out / f"bumpfit_{name}.png", targets, r.renders, [0, 45, 90, 135, 180, 225, 270, 315][:len(targets)],
                    truth, r.height, r.observed, nerr, r.log, {k: v for k, v in m.items() if k != "trace"},
                    f"bumpfit default fit on {name.replace('_', ' ')}")
