@@ -1,4 +1,4 @@
-"""CLI commands that fit: ``fit`` and ``demo`` (and ``render --lights`` targets)."""
+"""CLI commands that fit: ``fit``, ``fit-ps`` and ``demo``."""
 
 from __future__ import annotations
 
@@ -100,12 +100,18 @@ def _summary(metrics, out, written):
 
 def cmd_fit_ps(args):
     from ._outputs import prepare_out_dir
-    out = prepare_out_dir(args.out, args.force, resume=False)
-    from ._io import write_exr, write_json, write_png
-    from ._io import write_csv
-    from ._ps import PSConfig, fit_ps, load_diligent, ps_report
+    from ._io import write_csv, write_exr, write_json, write_png
+    from ._ps import CHECKPOINT, PSConfig, fit_ps, load_diligent, ps_report
+    out = prepare_out_dir(args.out, args.force, args.resume)
+    ckpt = out / CHECKPOINT
+    if args.resume and not ckpt.is_file():
+        raise BumpfitError(f"{out} has no {CHECKPOINT} to resume from")
+    cfg = PSConfig(rounds=args.rounds, offset=args.offset, checkpoint_every=args.checkpoint_every).validate()
     data = load_diligent(args.folder, lights=args.lights, progress=not args.no_progress)
-    result = fit_ps(data, PSConfig(rounds=args.rounds), progress=not args.no_progress)
+    try:
+        result = fit_ps(data, cfg, progress=not args.no_progress, checkpoint=ckpt, resume=args.resume)
+    except KeyboardInterrupt:
+        raise BumpfitError(f"interrupted; the checkpoint is in {ckpt}: rerun with --resume to continue") from None
     write_exr(out / "normals.exr", result["normals"].astype(np.float32))
     write_png(out / "normals.png", np.where(data.mask[..., None], (result["normals"] + 1) / 2, 0), linear=False)
     write_exr(out / "height.exr", result["height"].astype(np.float32))
@@ -114,9 +120,12 @@ def cmd_fit_ps(args):
     write_csv(out / "log.csv", result["log"])
     m = dict(result["metrics"], folder=str(data.folder), light_selection=args.lights)
     write_json(out / "metrics.json", m)
-    for k in ("normal_mae_deg", "normal_median_deg", "baseline_l2_mae_deg", "seconds"):
+    ckpt.unlink(missing_ok=True)     # finished: the outputs supersede the checkpoint
+    for k in ("normal_mae_deg", "normal_median_deg", "baseline_l2_mae_deg", "shading_offset", "seconds"):
         if k in m:
             print(f"  {k:22s} {m[k]:.4g}")
+    if m.get("warning"):
+        print(f"  warning: {m['warning']}")
     print(f"wrote to {out}/: normals.exr, normals.png, height.exr, albedo.exr, report.png, log.csv, metrics.json")
 
 
@@ -139,15 +148,24 @@ def add_commands(sub, add_device_options, positive_int, finite_float):
     add_device_options(f)
     f.set_defaults(func=cmd_fit)
 
+    from ._ps import OFFSET_MODELS, PSConfig
+    ps_defaults = PSConfig()
     p = sub.add_parser("fit-ps", help="photometric stereo on a capture in the DiLiGenT layout",
                        description="Recover normals (a height field's slopes), albedo and height from a DiLiGenT-style "
                                    "folder (NNN.png, filenames.txt, light_directions.txt, light_intensities.txt, "
                                    "mask.png, optional Normal_gt.mat), beside the Woodham least-squares baseline.")
     p.add_argument("folder", help="capture folder")
-    p.add_argument("--out", required=True, help="output folder (must not exist unless --force)")
+    p.add_argument("--out", required=True, help="output folder (must not exist, unless --force or --resume)")
     p.add_argument("--lights", default=None, help="a count (evenly spread) or 1-based indices like 1,5,9 (default: all)")
-    p.add_argument("--rounds", type=positive_int, default=30, help="IRLS rounds of the L1 fit (default 30)")
-    p.add_argument("--force", action="store_true")
+    p.add_argument("--offset", choices=OFFSET_MODELS, default=ps_defaults.offset,
+                   help="shading offset c in I = albedo max(max(n.l, 0) - c, 0): none (plain Lambert), global (one c "
+                        "for the capture, estimated; default) or pixel (one c per pixel: varying ambient light)")
+    p.add_argument("--rounds", type=positive_int, default=ps_defaults.rounds,
+                   help=f"IRLS rounds of each L1 stage (default {ps_defaults.rounds})")
+    p.add_argument("--checkpoint-every", type=positive_int, default=ps_defaults.checkpoint_every,
+                   help=f"rounds between checkpoints (default {ps_defaults.checkpoint_every})")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted fit-ps in --out from its checkpoint")
+    p.add_argument("--force", action="store_true", help="write into an existing output folder")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_fit_ps)
 

@@ -2,173 +2,207 @@
 image plane, seen by an orthographic camera) with a height field over the masked pixels, lit by
 the capture's directional lights.
 
-Model, per masked pixel and light k: I_k = albedo max(n . l_k, 0), with n = (-d_x, -d_y, 1)/|.|
-the exact normal of the height field's graph (p'_u x p'_v for p' = (x, y, d(x, y))); the unknowns
-are the height's slopes per pixel and the RGB albedo per pixel.
+Model, per masked pixel and light k:  I_k = albedo max(max(n . l_k, 0) - c, 0),
+with n = (-d_x, -d_y, 1)/|.| the exact normal of the height field's graph (p'_u x p'_v for
+p' = (x, y, d(x, y))), an RGB albedo per pixel, and a light-independent shading offset c
+(c < 0 is ambient light; c > 0 a dark bias, which the bunny sets turned out to carry).
 
-What the data need, and what was chosen (measured on the three bunny sets, see the issue notes):
-attached shadows (n . l <= 0) give dark observations that carry no linear equation, so they are
-dropped (at or below 1e-3 of the pixel's brightest); cast shadows and specular highlights are
-sparse outliers of the Lambertian model, so the slopes minimise the L1 residual (iteratively
-reweighted least squares) instead of L2. A fitted Blinn-Phong lobe and one-sided (darker-only)
-weights were tried and did worse; soft cast shadows remain the main error. The slopes are
-integrated into ``height.exr`` by Frankot-Chellappa for output; the normals come from the fit.
+What the data need, and why (measured on the three bunny sets, see README):
+- attached shadows (n . l <= 0) and hard cast shadows give dark observations that carry no
+  linear equation: dropped (at or below ``dark`` x the pixel's brightest, or predicted n . l <= 0);
+- the cast-shadow set's "soft attenuation" is an offset: its images are about
+  albedo (n . l - 0.11), median residual 0.16% of the albedo. Plain Lambert misreads it as tilted
+  normals (3.57 deg); one offset c for the capture (``offset="global"``, estimated as the median
+  of per-pixel 4-unknown fits) brings the error to 0.15 deg. ``"pixel"`` keeps one c per pixel
+  (spatially varying ambient light), at the price of a fourth unknown in every pixel;
+- specular highlights are sparse outliers of the Lambertian model: the slopes minimise the L1
+  residual (iteratively reweighted least squares) instead of L2. A fitted Blinn-Phong lobe was
+  tried with the plain model and did worse than treating highlights as outliers.
+The slopes are integrated into ``height.exr`` by Frankot-Chellappa; the normals come from the fit.
 """
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import asdict, dataclass
-from pathlib import Path
 
 import numpy as np
 
+from ._diligent import PSData, load_diligent, select_lights
 from ._errors import BumpfitError
 from ._normals import angular_errors_deg
+from ._ps_report import ps_report
 
+__all__ = ["PSConfig", "PSData", "fit_ps", "load_diligent", "ps_report", "select_lights"]
 
-@dataclass
-class PSData:
-    radiance: np.ndarray          # K, H, W, 3 (png / 65535 / intensity)
-    lights: np.ndarray            # K, 3 unit directions towards the lights
-    mask: np.ndarray              # H, W bool
-    normal_gt: np.ndarray | None  # H, W, 3
-    names: list
-    folder: Path
-
-
-def _read_table(path, cols, what):
-    if not path.is_file():
-        raise BumpfitError(f"{path.parent} has no {path.name} ({what})")
-    try:
-        arr = np.loadtxt(path, ndmin=2)
-    except ValueError as e:
-        raise BumpfitError(f"{path} is not a table of numbers: {e}") from None
-    if arr.shape[1] != cols:
-        raise BumpfitError(f"{path}: expected {cols} columns, got {arr.shape[1]}")
-    return arr
-
-
-def select_lights(spec, k_total):
-    """'1,5,9' (1-based indices) or 'N' (N evenly spread over the sequence) -> 0-based indices."""
-    if spec is None:
-        return list(range(k_total))
-    spec = str(spec).strip()
-    try:
-        if "," in spec:
-            idx = [int(s) - 1 for s in spec.split(",") if s.strip()]
-        else:
-            n = int(spec)
-            if not 1 <= n <= k_total:
-                raise BumpfitError(f"--lights {n}: the capture has {k_total} lights")
-            idx = np.unique(np.round(np.linspace(0, k_total - 1, n)).astype(int)).tolist()
-    except ValueError:
-        raise BumpfitError(f"--lights takes a count or 1-based indices like 1,5,9; got {spec!r}") from None
-    if not idx or min(idx) < 0 or max(idx) >= k_total or len(set(idx)) != len(idx):
-        raise BumpfitError(f"--lights {spec}: indices must be distinct and between 1 and {k_total}")
-    return idx
-
-
-def load_diligent(folder, lights=None, progress=True) -> PSData:
-    from tqdm.auto import tqdm
-    from ._io import read_image
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise BumpfitError(f"no such capture folder: {folder}")
-    fn = folder / "filenames.txt"
-    if not fn.is_file():
-        raise BumpfitError(f"{folder} has no filenames.txt (is it in the DiLiGenT layout?)")
-    names = [s.strip() for s in fn.read_text().splitlines() if s.strip()]
-    L = _read_table(folder / "light_directions.txt", 3, "one unit light direction per image")
-    E = _read_table(folder / "light_intensities.txt", 3, "RGB intensity per image")
-    if not (len(names) == len(L) == len(E)):
-        raise BumpfitError(f"{folder}: {len(names)} images, {len(L)} light directions and {len(E)} intensities disagree")
-    if np.any(E <= 0) or not np.all(np.isfinite(E)):
-        raise BumpfitError(f"{folder}/light_intensities.txt: intensities must be positive and finite")
-    norms = np.linalg.norm(L, axis=1)
-    if np.any(np.abs(norms - 1) > 1e-3):
-        raise BumpfitError(f"{folder}/light_directions.txt: directions must be unit vectors")
-    idx = select_lights(lights, len(names))
-    mpath = folder / "mask.png"
-    if not mpath.is_file():
-        raise BumpfitError(f"{folder} has no mask.png")
-    mask = read_image(mpath)
-    mask = (mask.mean(-1) if mask.ndim == 3 else mask) > 0.5
-    imgs = []
-    for k in tqdm(idx, desc="reading", disable=not progress, unit="img"):
-        img = read_image(folder / names[k])
-        if img.ndim == 2:
-            img = np.repeat(img[..., None], 3, -1)
-        img = img[..., :3]
-        if img.shape[:2] != mask.shape:
-            raise BumpfitError(f"{names[k]} is {img.shape[1]} x {img.shape[0]} but mask.png is {mask.shape[1]} x {mask.shape[0]}")
-        imgs.append(img / E[k][None, None, :].astype(np.float32))
-    gt = None
-    gpath = folder / "Normal_gt.mat"
-    if gpath.is_file():
-        import scipy.io
-        try:
-            gt = np.asarray(scipy.io.loadmat(gpath)["Normal_gt"], float)
-        except (KeyError, ValueError, OSError) as e:
-            raise BumpfitError(f"{gpath}: cannot read key 'Normal_gt' ({e})") from None
-        if gt.shape != mask.shape + (3,):
-            raise BumpfitError(f"{gpath}: Normal_gt is {gt.shape}, expected {mask.shape + (3,)}")
-    if not mask.any():
-        raise BumpfitError(f"{mpath} selects no pixel")
-    return PSData(radiance=np.stack(imgs), lights=L[idx] / norms[idx, None], mask=mask, normal_gt=gt,
-                  names=[names[k] for k in idx], folder=folder)
-
-
-def woodham(I_grey, L):
-    """Least squares over all observations (the classic baseline): (P, 3) normals, albedo."""
-    G = I_grey @ np.linalg.pinv(L).T
-    rho = np.linalg.norm(G, axis=1)
-    return G / np.maximum(rho, 1e-12)[:, None], rho
-
-
-def _weighted_ls(I_grey, L, w):
-    """Per-pixel weighted least squares for b = albedo x normal: (normals, albedo)."""
-    A = np.einsum("pk,ki,kj->pij", w, L, L)
-    b = np.einsum("pk,pk,ki->pi", w, I_grey, L)
-    ok = (w > 0).sum(1) >= 3
-    A[~ok] = np.eye(3)
-    G = np.linalg.solve(A, b[..., None])[..., 0]
-    G[~ok] = (0, 0, 1e-3)            # too few lit observations: facing the camera, flagged
-    rho = np.linalg.norm(G, axis=1)
-    return G / np.maximum(rho, 1e-12)[:, None], rho, ok
+OFFSET_MODELS = ("none", "global", "pixel")
+CHECKPOINT = "checkpoint.npz"
 
 
 @dataclass
 class PSConfig:
-    rounds: int = 30              # IRLS rounds of the L1 fit
+    rounds: int = 30              # IRLS rounds of each L1 stage
     dark: float = 1e-3            # observations at or below this x the pixel's brightest: shadows
     irls_floor: float = 1e-3      # residual floor of the IRLS weights, x the median radiance
+    offset: str = "global"        # shading offset c: none (c = 0) | global (one c) | pixel (one per pixel)
+    checkpoint_every: int = 10    # rounds between checkpoints (0: none)
+
+    def validate(self):
+        if self.offset not in OFFSET_MODELS:
+            raise BumpfitError(f"offset must be one of {', '.join(OFFSET_MODELS)}, got {self.offset!r}")
+        if self.rounds < 1 or not 0 <= self.dark < 1 or self.irls_floor <= 0:
+            raise BumpfitError("rounds >= 1, 0 <= dark < 1 and irls_floor > 0 are required")
+        return self
 
 
-def fit_ps(data: PSData, cfg: PSConfig, progress=True):
-    """Robust (L1) photometric stereo on the height field's slopes. Returns a dict with normals,
-    albedo, height, renders, error map, per-round log and metrics (the Woodham baseline too)."""
+def _weighted_ls(target, A, w):
+    """Per-pixel weighted least squares target_k ~ x . A_k: (P, m) solutions and which pixels
+    had at least m observations (the rest get x = 0)."""
+    m = A.shape[1]
+    M = np.einsum("pk,ki,kj->pij", w, A, A)
+    r = np.einsum("pk,pk,ki->pi", w, target, A)
+    ok = (w > 0).sum(1) >= m
+    # a scale-free singularity test, far cheaper than a condition number per pixel
+    tr = np.trace(M, axis1=1, axis2=2)
+    ok &= np.linalg.det(M) > 1e-12 * np.maximum(tr / m, 1e-300) ** m
+    M[~ok] = np.eye(m)
+    x = np.linalg.solve(M, r[..., None])[..., 0]
+    x[~ok] = 0.0
+    return x, ok
+
+
+def _irls_round(grey, bright, L, x, c, floor, first):
+    """One L1 round. x: (P, 3) = albedo n with c fixed per pixel, or (P, 4) = (albedo n, e) with
+    the offset free (e = -albedo c). Observations in predicted attached shadow are not used."""
+    free_offset = x.shape[1] == 4
+    A = np.hstack([L, np.ones((len(L), 1))]) if free_offset else L
+    b = x[:, :3]
+    use = bright if first else bright & (b @ L.T > 0)
+    target = grey if free_offset else grey + c[:, None] * np.linalg.norm(b, axis=1)[:, None]
+    if first:
+        w = use.astype(float)
+    else:
+        w = use / np.maximum(np.abs(target - x @ A.T), floor)
+    x_new, ok = _weighted_ls(target, A, w)
+    res = np.abs(target - x @ A.T)[use]
+    return x_new, ok, float(res.mean()) if res.size else 0.0
+
+
+def _offset_from_pixel_fits(x4, ok, used, global_only):
+    """c per pixel (-e / albedo) from the 4-unknown fits. The capture's c is the median over
+    pixels with at least 4 lit observations (exactly determined ones are noisy one by one, not in
+    the median); a pixel keeps its own c only with a spare observation (5 or more)."""
+    rho = np.linalg.norm(x4[:, :3], axis=1)
+    good = ok & (used >= 4) & (rho > 0)
+    if not good.any():
+        return np.zeros(len(x4)), 0.0
+    c_pixel = -x4[:, 3] / np.maximum(rho, 1e-30)
+    c = float(np.median(c_pixel[good]))
+    if global_only:
+        return np.full(len(x4), c), c
+    return np.where(good & (used >= 5), c_pixel, c), c
+
+
+def _fingerprint(cfg, data, grey):
+    opts = {k: v for k, v in asdict(cfg).items() if k != "checkpoint_every"}
+    return json.dumps({"options": opts, "images": data.names, "pixels": int(grey.shape[0]),
+                       "checksum": float(np.round(grey.sum(), 6))}, sort_keys=True)
+
+
+def _save_checkpoint(path, fingerprint, stage, rnd, x, c, log, elapsed):
+    from ._io import atomic_path
+    try:
+        with atomic_path(path, suffix=".npz") as tmp:
+            with open(tmp, "wb") as f:
+                np.savez(f, fingerprint=np.array(fingerprint), stage=np.array(stage), round=np.array(rnd),
+                         x=x, c=c, log=np.array(json.dumps(log)), elapsed=np.array(elapsed))
+    except OSError as e:
+        raise BumpfitError(f"cannot write the checkpoint {path}: {e.strerror or e}") from None
+
+
+def _load_checkpoint(path, fingerprint):
+    try:
+        with np.load(path) as z:
+            state = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as e:
+        raise BumpfitError(f"cannot read the checkpoint {path}: {e}") from None
+    if str(state.get("fingerprint")) != fingerprint:
+        raise BumpfitError(f"{path} was written for other images or options; rerun with the same ones to resume")
+    return {"stage": int(state["stage"]), "round": int(state["round"]), "x": state["x"], "c": state["c"],
+            "log": json.loads(str(state["log"])), "elapsed": float(state["elapsed"])}
+
+
+def fit_ps(data: PSData, cfg: PSConfig, progress=True, checkpoint=None, resume=False):
+    """Robust (L1) photometric stereo with a shading offset. Returns a dict with normals, albedo,
+    height, renders, error map, per-round log and metrics (the Woodham baseline too).
+    checkpoint: a path written every ``cfg.checkpoint_every`` rounds and on Ctrl-C; resume=True
+    continues from it."""
     from tqdm.auto import tqdm
-    from ._baselines import frankot_chellappa
+    from ._baselines import frankot_chellappa, woodham_normals
+    cfg.validate()
     t0 = time.perf_counter()
     K, H, W, _ = data.radiance.shape
     m = data.mask.ravel()
     I = data.radiance.reshape(K, H * W, 3)[:, m].astype(np.float64)     # K, P, 3
     grey = I.mean(-1).T                                                   # P, K
     L = data.lights
-    lit = (grey > cfg.dark * grey.max(1, keepdims=True)).astype(float)
-    n, rho, ok = _weighted_ls(grey, L, lit)
-    scale = float(np.median(grey[lit > 0])) if lit.any() else 1.0
-    log = []
-    for r in tqdm(range(cfg.rounds), desc="fit-ps", disable=not progress, unit="round"):
-        res = grey - (n * rho[:, None]) @ L.T
-        w = lit / np.maximum(np.abs(res), cfg.irls_floor * scale)       # IRLS weights of |res|
-        n, rho, ok = _weighted_ls(grey, L, w)
-        log.append({"round": r + 1, "seconds": time.perf_counter() - t0,
-                    "l1_residual": float(np.sum(lit * np.abs(res)) / max(lit.sum(), 1))})
-    shading = np.clip(n @ L.T, 0, None)                                   # P, K
-    wts = lit * shading
-    albedo = np.stack([(wts * I[..., c].T).sum(1) / np.maximum((wts * shading).sum(1), 1e-12) for c in range(3)], -1)
+    P = grey.shape[0]
+    bright = grey > cfg.dark * grey.max(1, keepdims=True)
+    floor = cfg.irls_floor * (float(np.median(grey[bright])) if bright.any() else 1.0)
+    # stage 0 estimates the offset with a fourth unknown per pixel (needs 4 lights); stage 1 fits
+    # the normals with the offset fixed
+    stages = [0, 1] if cfg.offset != "none" and K >= 4 else [1]
+    fp = _fingerprint(cfg, data, grey)
+    stage, rnd, x, c, log, elapsed0 = stages[0], 0, None, np.zeros(P), [], 0.0
+    if resume:
+        state = _load_checkpoint(checkpoint, fp)
+        stage, rnd, x, c, log, elapsed0 = (state["stage"], state["round"], state["x"], state["c"], state["log"],
+                                           state["elapsed"])
+    c_global = float(np.median(c)) if P else 0.0
+    bar = tqdm(total=len(stages) * cfg.rounds, desc="fit-ps", disable=not progress, unit="round",
+               initial=stages.index(stage) * cfg.rounds + rnd)
+    try:
+        for s in stages[stages.index(stage):]:
+            if x is None or x.shape[1] != (4 if s == 0 else 3):
+                x = np.zeros((P, 4 if s == 0 else 3))
+                rnd = 0
+            while rnd < cfg.rounds:
+                x, ok, l1 = _irls_round(grey, bright, L, x, c, floor, first=rnd == 0)
+                rnd += 1
+                log.append({"stage": "offset" if s == 0 else "normals", "round": rnd,
+                            "seconds": elapsed0 + time.perf_counter() - t0, "l1_residual": l1,
+                            "offset_median": c_global})
+                bar.update(1)
+                if checkpoint and cfg.checkpoint_every and rnd % cfg.checkpoint_every == 0 and rnd < cfg.rounds:
+                    _save_checkpoint(checkpoint, fp, s, rnd, x, c, log, elapsed0 + time.perf_counter() - t0)
+            if s == 0:
+                used = (bright & (x[:, :3] @ L.T > 0)).sum(1)
+                c, c_global = _offset_from_pixel_fits(x, ok, used, cfg.offset == "global")
+                x = None
+                if checkpoint and cfg.checkpoint_every:
+                    _save_checkpoint(checkpoint, fp, 1, 0, np.zeros((P, 3)), c, log,
+                                     elapsed0 + time.perf_counter() - t0)
+    except KeyboardInterrupt:
+        if checkpoint and x is not None:
+            _save_checkpoint(checkpoint, fp, s, rnd, x, c, log, elapsed0 + time.perf_counter() - t0)
+        raise
+    finally:
+        bar.close()
+    # pixels left with fewer than 3 lit observations (few lights, most in shadow): their dark
+    # observations become equations b . l = 0, as in Woodham's least squares
+    fallback = ~ok
+    if fallback.any():
+        x_all, ok_all = _weighted_ls(grey[fallback], L, np.ones((int(fallback.sum()), K)))
+        x[fallback] = x_all
+        ok = ok.copy()
+        ok[fallback] = ok_all
+    rho = np.linalg.norm(x, axis=1)
+    ok &= rho > 0
+    n = np.where(ok[:, None], x / np.maximum(rho, 1e-30)[:, None], (0.0, 0.0, 1.0))
+    shading = np.clip(np.clip(n @ L.T, 0, None) - c[:, None], 0, None)   # P, K
+    wts = bright * shading
+    albedo = np.stack([(wts * I[..., ch].T).sum(1) / np.maximum((wts * shading).sum(1), 1e-12) for ch in range(3)], -1)
     normals = np.zeros((H * W, 3))
     normals[:, 2] = 1.0
     normals[m] = n
@@ -182,12 +216,16 @@ def fit_ps(data: PSData, cfg: PSConfig, progress=True):
     renders = []
     for k in range(K):
         img = np.zeros((H * W, 3))
-        img[m] = albedo * np.clip(n @ L[k], 0, None)[:, None]
+        img[m] = albedo * shading[:, k:k + 1]
         renders.append(img.reshape(H, W, 3).astype(np.float32))
-    seconds = time.perf_counter() - t0
-    n_wood, _ = woodham(grey, L)
-    metrics = {"seconds": seconds, "lights": K, "pixels": int(m.sum()), "unconstrained_pixels": int((~ok).sum()),
-               "options": asdict(cfg)}
+    seconds = elapsed0 + time.perf_counter() - t0
+    n_wood, _ = woodham_normals(list(grey.T[:, :, None]), L)
+    n_wood = n_wood[:, 0]
+    metrics = {"seconds": seconds, "lights": K, "pixels": int(P), "unconstrained_pixels": int((~ok).sum()),
+               "shadow_constrained_pixels": int(fallback.sum() - (~ok).sum()),
+               "shading_offset": c_global, "options": {k: v for k, v in asdict(cfg).items()}}
+    if cfg.offset != "none" and K < 4:
+        metrics["warning"] = "fewer than 4 lights: the shading offset cannot be estimated, c = 0 used"
     error_map = None
     if data.normal_gt is not None:
         gt = data.normal_gt.reshape(H * W, 3)[m]
@@ -199,47 +237,3 @@ def fit_ps(data: PSData, cfg: PSConfig, progress=True):
         error_map = emap.reshape(H, W)
     return {"normals": normals.reshape(H, W, 3), "albedo": alb.reshape(H, W, 3), "height": height,
             "renders": renders, "metrics": metrics, "log": log, "error_map": error_map}
-
-
-def ps_report(path, data, result):
-    """Input, fit and error for a few lights; normals, ground truth, error map; metrics."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from ._io import atomic_path, tonemap
-    K = len(data.radiance)
-    picks = sorted(set(np.linspace(0, K - 1, min(3, K)).round().astype(int).tolist()))
-    fig, axes = plt.subplots(2, 3 * 2, figsize=(18, 6.5), constrained_layout=True)
-    peak = float(np.percentile(data.radiance[:, data.mask], 99.5)) or 1.0
-    for c, k in enumerate(picks):
-        axes[0, 2 * c].imshow(tonemap(data.radiance[k], 0.9 / peak))
-        axes[0, 2 * c].set_title(f"input: {data.names[k]}", fontsize=9)
-        axes[0, 2 * c + 1].imshow(tonemap(result["renders"][k], 0.9 / peak))
-        axes[0, 2 * c + 1].set_title("fit (Lambertian re-render)", fontsize=9)
-    for ax in axes[0]:
-        ax.axis("off")
-    enc = lambda nn: np.where(data.mask[..., None], (nn + 1) / 2, 1.0)
-    axes[1, 0].imshow(enc(result["normals"]))
-    axes[1, 0].set_title("recovered normals ((n + 1) / 2)", fontsize=9)
-    if data.normal_gt is not None:
-        axes[1, 1].imshow(enc(data.normal_gt))
-        axes[1, 1].set_title("ground-truth normals", fontsize=9)
-        h = axes[1, 2].imshow(np.where(data.mask, result["error_map"], np.nan), cmap="magma", vmin=0,
-                              vmax=max(5.0, float(np.percentile(result["error_map"][data.mask], 99))))
-        axes[1, 2].set_title("angular error (degrees)", fontsize=9)
-        fig.colorbar(h, ax=axes[1, 2], fraction=0.046).set_label("degrees")
-    h = axes[1, 3].imshow(np.where(data.mask, result["height"], np.nan), cmap="viridis")
-    axes[1, 3].set_title("height (Frankot-Chellappa, pixel units)", fontsize=9)
-    fig.colorbar(h, ax=axes[1, 3], fraction=0.046)
-    axes[1, 4].imshow(np.clip(result["albedo"] / max(result["albedo"][data.mask].max(), 1e-12), 0, 1))
-    axes[1, 4].set_title("albedo (RGB, normalised)", fontsize=9)
-    for ax in axes[1, :5]:
-        ax.axis("off")
-    axes[1, 5].axis("off")
-    axes[1, 5].text(0, 1, "\n".join(f"{k}: {v:.4g}" if isinstance(v, float) else f"{k}: {v}"
-                                     for k, v in sorted(result["metrics"].items()) if k != "options"),
-                    va="top", family="monospace", fontsize=8)
-    fig.suptitle(f"bumpfit fit-ps: {data.folder.name} ({K} lights)", fontsize=12)
-    with atomic_path(path, suffix=".png") as tmp:
-        fig.savefig(tmp, dpi=80, format="png")
-    plt.close(fig)
