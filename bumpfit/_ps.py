@@ -18,7 +18,8 @@ What the data need, and why (measured on the three bunny sets, see README):
 - specular highlights are sparse outliers of the Lambertian model: the slopes minimise the L1
   residual (iteratively reweighted least squares) instead of L2. A fitted Blinn-Phong lobe was
   tried with the plain model and did worse than treating highlights as outliers.
-The slopes are integrated into ``height.exr`` by Frankot-Chellappa; the normals come from the fit.
+The normals come from the fit; ``height.exr`` integrates them over the mask (weighted least
+squares, ``_integrate``), and ``height_normal_mae_deg`` says how far its own normals are off.
 """
 
 from __future__ import annotations
@@ -104,6 +105,14 @@ def _offset_from_pixel_fits(x4, ok, used, global_only):
     return np.where(good & (used >= 5), c_pixel, c), c
 
 
+def _interior(mask):
+    inner = mask.copy()
+    inner[1:-1, 1:-1] &= mask[:-2, 1:-1] & mask[2:, 1:-1] & mask[1:-1, :-2] & mask[1:-1, 2:]
+    inner[[0, -1], :] = False
+    inner[:, [0, -1]] = False
+    return inner
+
+
 def _fingerprint(cfg, data, grey):
     opts = {k: v for k, v in asdict(cfg).items() if k != "checkpoint_every"}
     return json.dumps({"options": opts, "images": data.names, "pixels": int(grey.shape[0]),
@@ -139,7 +148,8 @@ def fit_ps(data: PSData, cfg: PSConfig, progress=True, checkpoint=None, resume=F
     checkpoint: a path written every ``cfg.checkpoint_every`` rounds and on Ctrl-C; resume=True
     continues from it."""
     from tqdm.auto import tqdm
-    from ._baselines import frankot_chellappa, woodham_normals
+    from ._baselines import woodham_normals
+    from ._integrate import height_normals, integrate_normals
     cfg.validate()
     t0 = time.perf_counter()
     K, H, W, _ = data.radiance.shape
@@ -201,18 +211,16 @@ def fit_ps(data: PSData, cfg: PSConfig, progress=True, checkpoint=None, resume=F
     ok &= rho > 0
     n = np.where(ok[:, None], x / np.maximum(rho, 1e-30)[:, None], (0.0, 0.0, 1.0))
     shading = np.clip(np.clip(n @ L.T, 0, None) - c[:, None], 0, None)   # P, K
-    wts = bright * shading
+    # the albedo with the fit's L1 weights, so highlights and shadow edges do not inflate it
+    grey_res = grey - rho[:, None] * shading
+    wts = bright * shading / np.maximum(np.abs(grey_res), floor)
     albedo = np.stack([(wts * I[..., ch].T).sum(1) / np.maximum((wts * shading).sum(1), 1e-12) for ch in range(3)], -1)
     normals = np.zeros((H * W, 3))
     normals[:, 2] = 1.0
     normals[m] = n
     alb = np.zeros((H * W, 3))
     alb[m] = albedo
-    nz = np.maximum(n[:, 2], 1e-3)
-    gx, gy = np.zeros(H * W), np.zeros(H * W)
-    gx[m], gy[m] = -n[:, 0] / nz, n[:, 1] / nz          # image rows go down, y goes up
-    height = frankot_chellappa(gx.reshape(H, W), gy.reshape(H, W))
-    height = np.where(data.mask, height - height[data.mask].mean(), 0.0)
+    height = integrate_normals(normals.reshape(H, W, 3), data.mask)
     renders = []
     for k in range(K):
         img = np.zeros((H * W, 3))
@@ -232,6 +240,9 @@ def fit_ps(data: PSData, cfg: PSConfig, progress=True, checkpoint=None, resume=F
         err, errw = angular_errors_deg(n, gt), angular_errors_deg(n_wood, gt)
         metrics.update(normal_mae_deg=float(err.mean()), normal_median_deg=float(np.median(err)),
                        baseline_l2_mae_deg=float(errw.mean()), baseline_l2_median_deg=float(np.median(errw)))
+        inner = _interior(data.mask).ravel()[m]       # central differences need both neighbours
+        herr = angular_errors_deg(height_normals(height).reshape(H * W, 3)[m][inner], gt[inner])
+        metrics.update(height_normal_mae_deg=float(herr.mean()))
         emap = np.zeros(H * W)
         emap[m] = err
         error_map = emap.reshape(H, W)

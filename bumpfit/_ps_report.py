@@ -14,7 +14,8 @@ def ps_report(path, data, result):
     K = len(data.radiance)
     mask = data.mask
     picks = sorted(set(np.linspace(0, K - 1, min(3, K)).round().astype(int).tolist()))
-    peak = float(np.percentile(data.radiance[:, mask], 99.5)) or 1.0
+    # exposure from the Lambertian fit, so that highlights saturate instead of darkening all
+    peak = float(np.percentile(np.stack([result["renders"][k] for k in picks])[:, mask], 99.5)) or 1.0
     fig, axes = plt.subplots(3, 6, figsize=(19, 9.5), constrained_layout=True)
     offset = result["metrics"].get("shading_offset", 0.0)
     for c in range(3):
@@ -27,10 +28,10 @@ def ps_report(path, data, result):
         axes[0, c].imshow(tonemap(data.radiance[k], 0.9 / peak))
         axes[0, c].set_title(f"input {data.names[k]}", fontsize=9)
         axes[1, c].imshow(tonemap(result["renders"][k], 0.9 / peak))
-        axes[1, c].set_title(f"fit: max(n.l - {offset:.3g}, 0), no cast shadows", fontsize=9)
+        axes[1, c].set_title(f"fit (offset {offset:.3g}, no cast shadows)", fontsize=9)
         h = axes[2, c].imshow(np.where(mask, residual, np.nan), cmap="magma", vmin=0,
-                              vmax=max(1.0, float(np.percentile(residual[mask], 99))))
-        axes[2, c].set_title("|fit - input| (% of peak)", fontsize=9)
+                              vmax=max(1.0, float(np.percentile(residual[mask], 95))))
+        axes[2, c].set_title("|fit - input|, % of peak (95th pct. cap)", fontsize=9)
         fig.colorbar(h, ax=axes[2, c], fraction=0.046)
         for r in range(3):
             axes[r, c].axis("off")
@@ -48,10 +49,11 @@ def ps_report(path, data, result):
         axes[0, 5].set_title(f"angular error (deg), mean {err[mask].mean():.3g}", fontsize=9)
         fig.colorbar(h, ax=axes[0, 5], fraction=0.046).set_label("degrees (99th percentile cap)")
     h = axes[1, 3].imshow(np.where(mask, result["height"], np.nan), cmap="viridis")
-    axes[1, 3].set_title("height (Frankot-Chellappa, pixel units)", fontsize=9)
+    axes[1, 3].set_title("height (integrated over the mask, pixel units)", fontsize=9)
     fig.colorbar(h, ax=axes[1, 3], fraction=0.046)
-    axes[1, 4].imshow(np.clip(result["albedo"] / max(result["albedo"][mask].max(), 1e-12), 0, 1))
-    axes[1, 4].set_title("albedo (RGB, normalised)", fontsize=9)
+    albedo_top = max(float(np.percentile(result["albedo"][mask], 99)), 1e-12)
+    axes[1, 4].imshow(np.where(mask[..., None], np.clip(result["albedo"] / albedo_top, 0, 1), 1.0))
+    axes[1, 4].set_title("albedo (RGB / its 99th percentile)", fontsize=9)
     for ax in (*axes[0, 3:], *axes[1, 3:5]):
         ax.axis("off")
     ax = axes[1, 5]

@@ -63,7 +63,7 @@ def main():
                 r = fit_ps(data, PSConfig(offset=offset), progress=False)
                 m = r["metrics"]
                 rows.append({"set": name, "lights": count, "offset": offset, "mae_deg": m["normal_mae_deg"],
-                             "median_deg": m["normal_median_deg"], "woodham_mae_deg": m["baseline_l2_mae_deg"],
+                             "median_deg": m["normal_median_deg"], "height_normal_mae_deg": m["height_normal_mae_deg"], "woodham_mae_deg": m["baseline_l2_mae_deg"],
                              "shading_offset": m["shading_offset"], "seconds": time.perf_counter() - t})
                 print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in rows[-1].items()),
                       flush=True)

@@ -174,3 +174,24 @@ def test_cli_resume_needs_a_checkpoint(tmp_path, capsys):
     assert "no checkpoint.npz" in capsys.readouterr().err
     assert main(["fit-ps", str(cap), "--out", str(out), "--no-progress"]) == 2      # no overwrite
     assert "exists" in capsys.readouterr().err
+
+
+def test_cli_ctrl_c_then_resume(tmp_path, capsys, monkeypatch):
+    from bumpfit import _ps
+    cap = make_capture(tmp_path / "cap")
+    real_round, calls = _ps._irls_round, {"n": 0}
+
+    def interrupted(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 25:
+            raise KeyboardInterrupt
+        return real_round(*args, **kwargs)
+    monkeypatch.setattr(_ps, "_irls_round", interrupted)
+    out = tmp_path / "o"
+    assert main(["fit-ps", str(cap), "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--resume" in err[0]
+    assert (out / "checkpoint.npz").is_file() and not (out / "normals.exr").exists()
+    monkeypatch.setattr(_ps, "_irls_round", real_round)
+    m = run_ps(cap, out, "--resume")
+    assert m["normal_mae_deg"] < 0.05 and not (out / "checkpoint.npz").exists()
