@@ -16,8 +16,8 @@ What the data need, and why (measured on the three bunny sets, see README):
   of per-pixel 4-unknown fits) brings the error to 0.15 deg. ``"pixel"`` keeps one c per pixel
   (spatially varying ambient light), at the price of a fourth unknown in every pixel;
 - specular highlights are sparse outliers of the Lambertian model: the slopes minimise the L1
-  residual (iteratively reweighted least squares) instead of L2. A fitted Blinn-Phong lobe was
-  tried with the plain model and did worse than treating highlights as outliers.
+  residual (iteratively reweighted least squares) instead of L2. No lobe is fitted: the set's
+  specular part is sparkle that a Blinn-Phong lobe of the true normals misses by 93%.
 The normals come from the fit; ``height.exr`` integrates them over the mask (weighted least
 squares, ``_integrate``), and ``height_normal_mae_deg`` says how far its own normals are off.
 """
@@ -232,8 +232,14 @@ def fit_ps(data: PSData, cfg: PSConfig, progress=True, checkpoint=None, resume=F
     metrics = {"seconds": seconds, "lights": K, "pixels": int(P), "unconstrained_pixels": int((~ok).sum()),
                "shadow_constrained_pixels": int(fallback.sum() - (~ok).sum()),
                "shading_offset": c_global, "options": {k: v for k, v in asdict(cfg).items()}}
+    warnings = []
     if cfg.offset != "none" and K < 4:
-        metrics["warning"] = "fewer than 4 lights: the shading offset cannot be estimated, c = 0 used"
+        warnings.append("fewer than 4 lights: the shading offset cannot be estimated, c = 0 used")
+    if (~ok).any():
+        warnings.append(f"{int((~ok).sum())} of {P} pixels have too few distinct lit observations: "
+                        "their normals face the camera")
+    if warnings:
+        metrics["warning"] = "; ".join(warnings)
     error_map = None
     if data.normal_gt is not None:
         gt = data.normal_gt.reshape(H * W, 3)[m]
@@ -241,8 +247,9 @@ def fit_ps(data: PSData, cfg: PSConfig, progress=True, checkpoint=None, resume=F
         metrics.update(normal_mae_deg=float(err.mean()), normal_median_deg=float(np.median(err)),
                        baseline_l2_mae_deg=float(errw.mean()), baseline_l2_median_deg=float(np.median(errw)))
         inner = _interior(data.mask).ravel()[m]       # central differences need both neighbours
-        herr = angular_errors_deg(height_normals(height).reshape(H * W, 3)[m][inner], gt[inner])
-        metrics.update(height_normal_mae_deg=float(herr.mean()))
+        if inner.any():
+            herr = angular_errors_deg(height_normals(height).reshape(H * W, 3)[m][inner], gt[inner])
+            metrics.update(height_normal_mae_deg=float(herr.mean()))
         emap = np.zeros(H * W)
         emap[m] = err
         error_map = emap.reshape(H, W)

@@ -68,7 +68,9 @@ def ps_report(path, data, result):
     for stage in ("offset", "normals"):
         pts = [(i, e["l1_residual"]) for i, e in enumerate(log) if e["stage"] == stage]
         if pts:
-            ax.semilogy(*zip(*pts), label=f"{stage} stage")
+            ax.plot(*zip(*pts), label=f"{stage} stage")
+    if all(e["l1_residual"] > 0 for e in log):
+        ax.set_yscale("log")
     ax.set_xlabel("IRLS round")
     ax.set_ylabel("mean |residual| (radiance)")
     ax.legend(fontsize=8)

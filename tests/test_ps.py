@@ -195,3 +195,41 @@ def test_cli_ctrl_c_then_resume(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(_ps, "_irls_round", real_round)
     m = run_ps(cap, out, "--resume")
     assert m["normal_mae_deg"] < 0.05 and not (out / "checkpoint.npz").exists()
+
+
+def _all_dark(f):
+    for p in sorted(f.glob("0*.png")):
+        write_png16(p, np.zeros((40, 40, 3)))
+
+
+def _one_direction(f):
+    L = np.loadtxt(f / "light_directions.txt")
+    np.savetxt(f / "light_directions.txt", np.repeat(L[:1], len(L), 0))
+
+
+def _one_pixel_mask(f):
+    m = np.zeros((40, 40))
+    m[20, 20] = 1
+    write_png16(f / "mask.png", m)
+
+
+def _tiny_intensities(f):
+    np.savetxt(f / "light_intensities.txt", np.loadtxt(f / "light_intensities.txt") * 1e-30)
+
+
+@pytest.mark.parametrize("breaker,lights", [(_all_dark, None), (_one_direction, None), (_one_pixel_mask, None),
+                                            (_tiny_intensities, None), (None, "1"), (None, "2")],
+                         ids=["all dark", "one light direction", "one-pixel mask", "radiance 1e30", "one light",
+                              "two lights"])
+def test_degenerate_captures_give_finite_outputs(tmp_path, breaker, lights):
+    cap = make_capture(tmp_path / "cap", offset=0.1)
+    if breaker:
+        breaker(cap)
+    out = tmp_path / "o"
+    m = run_ps(cap, out, *(["--lights", lights] if lights else []))
+    for name in ("normals.exr", "height.exr", "albedo.exr"):
+        img = read_exr(out / name)
+        assert np.isfinite(img).all(), name
+    n = read_exr(out / "normals.exr")
+    assert np.allclose(np.linalg.norm(n, axis=-1), 1, atol=1e-5)
+    assert all(np.isfinite(v) for v in m.values() if isinstance(v, float)), m
