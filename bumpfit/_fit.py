@@ -332,8 +332,8 @@ CHECKPOINT = "checkpoint.npz"
 def _save_checkpoint(path, cfg, stage, it, variables, adam, log, elapsed, height=None, material=None):
     """variables/adam: the optimiser's arrays and Adam states by name, mid-stage; or, at a
     stage boundary, None plus the composed height (and material unknowns) the next stage starts from."""
-    from ._io import atomic_path
-    payload = {"fingerprint": np.array(cfg.fingerprint()), "stage": np.array(stage), "it": np.array(it),
+    from ._io import write_checkpoint
+    payload = {"stage": np.array(stage), "it": np.array(it),
                "elapsed": np.array(elapsed), "log": np.array(json.dumps(log))}
     for key, value in (variables or {}).items():
         payload[f"var_{key}"] = np.asarray(value, np.float64)
@@ -344,22 +344,13 @@ def _save_checkpoint(path, cfg, stage, it, variables, adam, log, elapsed, height
         payload["height"] = np.asarray(height, np.float64)
     if material is not None:
         payload["material"] = np.asarray(material, np.float64)
-    try:
-        with atomic_path(path, suffix=".npz") as tmp:
-            with open(tmp, "wb") as f:
-                np.savez(f, **payload)
-    except OSError as e:
-        raise BumpfitError(f"cannot write the checkpoint {path}: {e.strerror or e}") from None
+    write_checkpoint(path, cfg.fingerprint(), payload)
 
 
 def load_checkpoint(path, cfg):
-    try:
-        with np.load(path) as z:
-            data = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as e:
-        raise BumpfitError(f"cannot read the checkpoint {path}: {e}") from None
-    if str(data.get("fingerprint")) != cfg.fingerprint():
-        raise BumpfitError(f"{path} was written with different fit options; rerun with the same options to resume")
+    from ._io import read_checkpoint
+    data = read_checkpoint(path, cfg.fingerprint(),
+                           "was written with different fit options; rerun with the same options to resume")
     variables = {k[4:]: v for k, v in data.items() if k.startswith("var_")} or None
     adam = {k[5:-2]: (int(data[k]), data[k[:-2] + "_m"], data[k[:-2] + "_v"]) for k in data
             if k.startswith("adam_") and k.endswith("_t")} or None

@@ -171,6 +171,27 @@ def write_json(path, obj) -> None:
     _writing(path, writer)
 
 
+def write_checkpoint(path, fingerprint: str, arrays: dict) -> None:
+    """Arrays and the fingerprint of the run that wrote them, as one .npz written atomically."""
+    def writer(tmp):
+        with open(tmp, "wb") as f:
+            np.savez(f, fingerprint=np.array(fingerprint), **arrays)
+    _writing(path, writer)
+
+
+def read_checkpoint(path, fingerprint: str, mismatch: str) -> dict:
+    """The arrays of a checkpoint written by write_checkpoint; ``mismatch`` is the error when its
+    fingerprint is not ``fingerprint`` (another run's options or inputs)."""
+    try:
+        with np.load(path) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as e:
+        raise BumpfitError(f"cannot read the checkpoint {path}: {e}") from None
+    if str(arrays.pop("fingerprint", "")) != fingerprint:
+        raise BumpfitError(f"{path} {mismatch}")
+    return arrays
+
+
 def read_json(path):
     path = Path(path)
     if not path.is_file():

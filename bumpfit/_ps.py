@@ -120,24 +120,14 @@ def _fingerprint(cfg, data, grey):
 
 
 def _save_checkpoint(path, fingerprint, stage, rnd, x, c, log, elapsed):
-    from ._io import atomic_path
-    try:
-        with atomic_path(path, suffix=".npz") as tmp:
-            with open(tmp, "wb") as f:
-                np.savez(f, fingerprint=np.array(fingerprint), stage=np.array(stage), round=np.array(rnd),
-                         x=x, c=c, log=np.array(json.dumps(log)), elapsed=np.array(elapsed))
-    except OSError as e:
-        raise BumpfitError(f"cannot write the checkpoint {path}: {e.strerror or e}") from None
+    from ._io import write_checkpoint
+    write_checkpoint(path, fingerprint, {"stage": np.array(stage), "round": np.array(rnd), "x": x, "c": c,
+                                         "log": np.array(json.dumps(log)), "elapsed": np.array(elapsed)})
 
 
 def _load_checkpoint(path, fingerprint):
-    try:
-        with np.load(path) as z:
-            state = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as e:
-        raise BumpfitError(f"cannot read the checkpoint {path}: {e}") from None
-    if str(state.get("fingerprint")) != fingerprint:
-        raise BumpfitError(f"{path} was written for other images or options; rerun with the same ones to resume")
+    from ._io import read_checkpoint
+    state = read_checkpoint(path, fingerprint, "was written for other images or options; rerun with the same ones to resume")
     return {"stage": int(state["stage"]), "round": int(state["round"]), "x": state["x"], "c": state["c"],
             "log": json.loads(str(state["log"])), "elapsed": float(state["elapsed"])}
 
