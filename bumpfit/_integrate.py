@@ -57,3 +57,13 @@ def height_normals(height):
     dy = -np.gradient(height, axis=0)              # rows go down, y goes up
     n = np.stack([-dx, -dy, np.ones_like(height)], -1)
     return n / np.linalg.norm(n, axis=-1, keepdims=True)
+
+
+def interior(mask):
+    """Mask pixels whose four neighbours are in the mask too: where height_normals' central
+    differences see the surface only."""
+    inner = mask.copy()
+    inner[1:-1, 1:-1] &= mask[:-2, 1:-1] & mask[2:, 1:-1] & mask[1:-1, :-2] & mask[1:-1, 2:]
+    inner[[0, -1], :] = False
+    inner[:, [0, -1]] = False
+    return inner

@@ -81,13 +81,10 @@ def _irls_round(grey, bright, L, x, c, floor, first):
     b = x[:, :3]
     use = bright if first else bright & (b @ L.T > 0)
     target = grey if free_offset else grey + c[:, None] * np.linalg.norm(b, axis=1)[:, None]
-    if first:
-        w = use.astype(float)
-    else:
-        w = use / np.maximum(np.abs(target - x @ A.T), floor)
+    res = np.abs(target - x @ A.T)
+    w = use.astype(float) if first else use / np.maximum(res, floor)
     x_new, ok = _weighted_ls(target, A, w)
-    res = np.abs(target - x @ A.T)[use]
-    return x_new, ok, float(res.mean()) if res.size else 0.0
+    return x_new, ok, float(res[use].mean()) if use.any() else 0.0
 
 
 def _offset_from_pixel_fits(x4, ok, used, global_only):
@@ -103,14 +100,6 @@ def _offset_from_pixel_fits(x4, ok, used, global_only):
     if global_only:
         return np.full(len(x4), c), c
     return np.where(good & (used >= 5), c_pixel, c), c
-
-
-def _interior(mask):
-    inner = mask.copy()
-    inner[1:-1, 1:-1] &= mask[:-2, 1:-1] & mask[2:, 1:-1] & mask[1:-1, :-2] & mask[1:-1, 2:]
-    inner[[0, -1], :] = False
-    inner[:, [0, -1]] = False
-    return inner
 
 
 def _fingerprint(cfg, data, grey):
@@ -139,7 +128,7 @@ def fit_ps(data: PSData, cfg: PSConfig, progress=True, checkpoint=None, resume=F
     continues from it."""
     from tqdm.auto import tqdm
     from ._baselines import woodham_normals
-    from ._integrate import height_normals, integrate_normals
+    from ._integrate import height_normals, integrate_normals, interior
     cfg.validate()
     t0 = time.perf_counter()
     K, H, W, _ = data.radiance.shape
@@ -221,7 +210,7 @@ def fit_ps(data: PSData, cfg: PSConfig, progress=True, checkpoint=None, resume=F
     n_wood = n_wood[:, 0]
     metrics = {"seconds": seconds, "lights": K, "pixels": int(P), "unconstrained_pixels": int((~ok).sum()),
                "shadow_constrained_pixels": int(fallback.sum() - (~ok).sum()),
-               "shading_offset": c_global, "options": {k: v for k, v in asdict(cfg).items()}}
+               "shading_offset": c_global, "options": asdict(cfg)}
     warnings = []
     if cfg.offset != "none" and K < 4:
         warnings.append("fewer than 4 lights: the shading offset cannot be estimated, c = 0 used")
@@ -236,7 +225,7 @@ def fit_ps(data: PSData, cfg: PSConfig, progress=True, checkpoint=None, resume=F
         err, errw = angular_errors_deg(n, gt), angular_errors_deg(n_wood, gt)
         metrics.update(normal_mae_deg=float(err.mean()), normal_median_deg=float(np.median(err)),
                        baseline_l2_mae_deg=float(errw.mean()), baseline_l2_median_deg=float(np.median(errw)))
-        inner = _interior(data.mask).ravel()[m]       # central differences need both neighbours
+        inner = interior(data.mask).ravel()[m]
         if inner.any():
             herr = angular_errors_deg(height_normals(height).reshape(H * W, 3)[m][inner], gt[inner])
             metrics.update(height_normal_mae_deg=float(herr.mean()))

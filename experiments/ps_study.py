@@ -24,13 +24,13 @@ def error_regions(data, error_map, rim_px=2, crease_deg=20.0):
     """Pixels within rim_px of the mask's edge; pixels whose true normal turns by more than
     crease_deg to a neighbour (occluding contours inside the object); the rest."""
     from scipy import ndimage
+    from bumpfit._normals import angular_errors_deg
     m = data.mask
     gt = data.normal_gt
     turn = np.zeros(m.shape)
     for axis in (0, 1):
         for shift in (1, -1):
-            cos = np.clip((gt * np.roll(gt, shift, axis=axis)).sum(-1), -1, 1)
-            turn = np.maximum(turn, np.degrees(np.arccos(cos)))
+            turn = np.maximum(turn, angular_errors_deg(gt, np.roll(gt, shift, axis=axis)))
     rim = m & (ndimage.distance_transform_edt(m) <= rim_px)
     crease = m & ~rim & (turn > crease_deg)
     total = error_map[m].sum()

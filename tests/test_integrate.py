@@ -3,7 +3,8 @@ near-grazing seam does not drag the rest of the surface."""
 
 import numpy as np
 
-from bumpfit._integrate import height_normals, integrate_normals
+from bumpfit._integrate import height_normals, integrate_normals, interior
+from bumpfit._normals import angular_errors_deg
 
 
 def test_smooth_surface_is_recovered_up_to_a_constant():
@@ -15,10 +16,10 @@ def test_smooth_surface_is_recovered_up_to_a_constant():
     assert np.abs(rec - truth)[mask].max() < 0.05 * np.ptp(h[mask])
     assert np.all(rec[~mask] == 0) and abs(rec[mask].mean()) < 1e-9
     # the quadratic's central differences are exact: so must the recovered surface's slopes be
-    err = np.degrees(np.arccos(np.clip((height_normals(rec) * height_normals(h)).sum(-1), -1, 1)))
-    inner = mask.copy()
-    inner[1:-1, 1:-1] &= mask[:-2, 1:-1] & mask[2:, 1:-1] & mask[1:-1, :-2] & mask[1:-1, 2:]
+    err = angular_errors_deg(height_normals(rec), height_normals(h))
+    inner = interior(mask)
     assert np.median(err[inner]) < 0.05 and err[inner].max() < 1.0
+
 
 def test_grazing_seam_lets_the_height_jump():
     # two flat terraces joined by a near-vertical wall one pixel wide: the wall's slopes are huge
