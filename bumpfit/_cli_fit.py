@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 
 import numpy as np
@@ -50,21 +51,29 @@ def config_from_args(args, height_shape, normal_model, scheme):
                      fit_albedo=args.fit_albedo, fit_specular=args.fit_specular).validate()
 
 
+@contextlib.contextmanager
+def checkpointed(out, name, resume):
+    """The checkpoint path of a run in ``out``: it must exist to resume; Ctrl-C becomes a one-line
+    error naming it; once the block (the fit and its outputs) finishes, the outputs supersede it."""
+    ckpt = Path(out) / name
+    if resume and not ckpt.is_file():
+        raise BumpfitError(f"{out} has no {name} to resume from")
+    try:
+        yield ckpt
+    except KeyboardInterrupt:
+        raise BumpfitError(f"interrupted; the checkpoint is in {ckpt}: rerun with --resume to continue") from None
+    ckpt.unlink(missing_ok=True)
+
+
 def run_fit(targets, cfg, out, resume, progress=True):
     from ._fit import CHECKPOINT, fit, texel_normals
     from ._outputs import write_fit_outputs
     from ._backend import array_namespace
-    ckpt = Path(out) / CHECKPOINT
-    if resume and not ckpt.is_file():
-        raise BumpfitError(f"{out} has no {CHECKPOINT} to resume from")
-    try:
+    with checkpointed(out, CHECKPOINT, resume) as ckpt:
         result = fit(targets.scene, targets.lights, targets.images, targets.height_scale, cfg,
                      truth=targets.true_height, checkpoint=ckpt, resume=resume, progress=progress)
-    except KeyboardInterrupt:
-        raise BumpfitError(f"interrupted; the checkpoint is in {ckpt}: rerun with --resume to continue") from None
-    normals = texel_normals(targets.scene, result.height, cfg.normal_model, cfg.scheme, array_namespace())
-    written = write_fit_outputs(out, result, normals)
-    ckpt.unlink(missing_ok=True)     # finished: the outputs supersede the checkpoint
+        normals = texel_normals(targets.scene, result.height, cfg.normal_model, cfg.scheme, array_namespace())
+        written = write_fit_outputs(out, result, normals)
     return result, written
 
 
@@ -103,24 +112,18 @@ def cmd_fit_ps(args):
     from ._io import write_csv, write_exr, write_json, write_png
     from ._ps import CHECKPOINT, PSConfig, fit_ps, load_diligent, ps_report
     out = prepare_out_dir(args.out, args.force, args.resume)
-    ckpt = out / CHECKPOINT
-    if args.resume and not ckpt.is_file():
-        raise BumpfitError(f"{out} has no {CHECKPOINT} to resume from")
     cfg = PSConfig(rounds=args.rounds, offset=args.offset, checkpoint_every=args.checkpoint_every).validate()
     data = load_diligent(args.folder, lights=args.lights, progress=not args.no_progress)
-    try:
+    with checkpointed(out, CHECKPOINT, args.resume) as ckpt:
         result = fit_ps(data, cfg, progress=not args.no_progress, checkpoint=ckpt, resume=args.resume)
-    except KeyboardInterrupt:
-        raise BumpfitError(f"interrupted; the checkpoint is in {ckpt}: rerun with --resume to continue") from None
-    write_exr(out / "normals.exr", result["normals"].astype(np.float32))
-    write_png(out / "normals.png", np.where(data.mask[..., None], (result["normals"] + 1) / 2, 0), linear=False)
-    write_exr(out / "height.exr", result["height"].astype(np.float32))
-    write_exr(out / "albedo.exr", result["albedo"].astype(np.float32))
-    ps_report(out / "report.png", data, result)
-    write_csv(out / "log.csv", result["log"])
-    m = dict(result["metrics"], folder=str(data.folder), light_selection=args.lights)
-    write_json(out / "metrics.json", m)
-    ckpt.unlink(missing_ok=True)     # finished: the outputs supersede the checkpoint
+        write_exr(out / "normals.exr", result["normals"].astype(np.float32))
+        write_png(out / "normals.png", np.where(data.mask[..., None], (result["normals"] + 1) / 2, 0), linear=False)
+        write_exr(out / "height.exr", result["height"].astype(np.float32))
+        write_exr(out / "albedo.exr", result["albedo"].astype(np.float32))
+        ps_report(out / "report.png", data, result)
+        write_csv(out / "log.csv", result["log"])
+        m = dict(result["metrics"], folder=str(data.folder), light_selection=args.lights)
+        write_json(out / "metrics.json", m)
     for k in ("normal_mae_deg", "normal_median_deg", "baseline_l2_mae_deg", "shading_offset", "seconds"):
         if k in m:
             print(f"  {k:22s} {m[k]:.4g}")
