@@ -7,11 +7,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ._errors import BumpfitError
+from ._base.errors import BumpfitError
 
 
 def add_fit_options(p, positive_int, finite_float, iterations):
-    from ._fit import FitConfig
+    from ._fit.config import FitConfig
     d = FitConfig()
     p.add_argument("--optimizer", choices=("adam", "lbfgs", "ncg"), default=d.optimizer,
                    help=f"adam: Dr.Jit's Adam; lbfgs / ncg: optimistix through the JAX bridge (default {d.optimizer})")
@@ -41,7 +41,7 @@ def add_fit_options(p, positive_int, finite_float, iterations):
 
 
 def config_from_args(args, height_shape, normal_model, scheme):
-    from ._fit import FitConfig, parse_schedule
+    from ._fit.config import FitConfig, parse_schedule
     H, W = height_shape
     schedule = parse_schedule(args.schedule) if args.schedule else ((H, W),)
     return FitConfig(optimizer=args.optimizer, iterations=args.iterations, schedule=schedule, lr=args.lr,
@@ -66,9 +66,11 @@ def checkpointed(out, name, resume):
 
 
 def run_fit(targets, cfg, out, resume, progress=True):
-    from ._fit import CHECKPOINT, fit, texel_normals
-    from ._outputs import write_fit_outputs
-    from ._backend import array_namespace
+    from ._fit.checkpoint import CHECKPOINT
+    from ._fit.driver import fit
+    from ._fit.metrics import texel_normals
+    from ._fit.outputs import write_fit_outputs
+    from ._base.backend import array_namespace
     with checkpointed(out, CHECKPOINT, resume) as ckpt:
         result = fit(targets.scene, targets.lights, targets.images, targets.height_scale, cfg,
                      truth=targets.true_height, checkpoint=ckpt, resume=resume, progress=progress)
@@ -78,15 +80,15 @@ def run_fit(targets, cfg, out, resume, progress=True):
 
 
 def cmd_fit(args):
-    from ._backend import init
-    from ._outputs import prepare_out_dir
-    from ._targets import load_targets
+    from ._base.backend import init
+    from ._base.outdir import prepare_out_dir
+    from ._fit.targets import load_targets
     out = prepare_out_dir(args.out, args.force, args.resume)
     init(args.device, args.threads)
     targets = load_targets(args.targets)
     if args.scene:              # override the manifest's surface, material and camera (not the lights)
         from dataclasses import replace
-        from ._xml import load_scene
+        from ._scene.scene_xml import load_scene
         scene, _ = load_scene(args.scene)
         cam = replace(scene.camera, width=targets.scene.camera.width, height=targets.scene.camera.height)
         targets = replace(targets, scene=replace(targets.scene, surface=scene.surface, material=scene.material,
@@ -108,9 +110,9 @@ def _summary(metrics, out, written):
 
 
 def cmd_fit_ps(args):
-    from ._outputs import prepare_out_dir
-    from ._io import write_csv, write_exr, write_json, write_png
-    from ._ps import CHECKPOINT, PSConfig, fit_ps, load_diligent, ps_report
+    from ._base.outdir import prepare_out_dir
+    from ._base.files import write_csv, write_exr, write_json, write_png
+    from ._capture.ps import CHECKPOINT, PSConfig, fit_ps, load_diligent, ps_report
     out = prepare_out_dir(args.out, args.force, args.resume)
     cfg = PSConfig(rounds=args.rounds, offset=args.offset, checkpoint_every=args.checkpoint_every).validate()
     data = load_diligent(args.folder, lights=args.lights, progress=not args.no_progress)
@@ -133,7 +135,7 @@ def cmd_fit_ps(args):
 
 
 def cmd_demo(args):
-    from ._demo import run_demo
+    from ._study.demo import run_demo
     run_demo(args)
 
 
@@ -151,7 +153,7 @@ def add_commands(sub, add_device_options, positive_int, finite_float):
     add_device_options(f)
     f.set_defaults(func=cmd_fit)
 
-    from ._ps import OFFSET_MODELS, PSConfig
+    from ._capture.ps import OFFSET_MODELS, PSConfig
     ps_defaults = PSConfig()
     p = sub.add_parser("fit-ps", help="photometric stereo on a capture in the DiLiGenT layout",
                        description="Recover normals (a height field's slopes), albedo and height from a DiLiGenT-style "

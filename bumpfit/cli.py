@@ -8,7 +8,7 @@ import math
 import sys
 from pathlib import Path
 
-from ._errors import BumpfitError
+from ._base.errors import BumpfitError
 
 NORMAL_MODELS = ("exact", "tangent", "lecture", "mitsuba", "auto")
 SCHEMES = ("backward", "central", "bilinear", "bicubic")
@@ -50,7 +50,7 @@ def _check_output(path: Path, force: bool):
 def cmd_render(args):
     if args.lights:
         return cmd_render_targets(args)
-    from ._backend import init
+    from ._base.backend import init
     out = Path(args.out)
     if out.suffix.lower() != ".exr":
         raise BumpfitError(f"--out must name an .exr file, got {out}")
@@ -58,10 +58,10 @@ def cmd_render(args):
     for p in (out, preview):
         _check_output(p, args.force)
     init(args.device, args.threads)
-    from ._io import write_exr, write_png
-    from ._ops import check_finite, rotate_lights, with_resolution
-    from ._render import render_scene
-    from ._xml import load_scene
+    from ._base.files import write_exr, write_png
+    from ._scene.ops import check_finite, rotate_lights, with_resolution
+    from ._render.backends import render_scene
+    from ._scene.scene_xml import load_scene
     scene, settings = load_scene(args.scene)
     if args.res:
         scene = with_resolution(scene, *args.res)
@@ -70,14 +70,14 @@ def cmd_render(args):
     model = args.normal_model or settings["normal_model"]
     scheme = args.scheme or settings["scheme"]
     if model == "auto":
-        from ._backend import array_namespace
-        from ._normal_law import choose_normal_model, scene_bump_statistics
+        from ._base.backend import array_namespace
+        from ._scene.normal_law import choose_normal_model, scene_bump_statistics
         model, why = choose_normal_model(*scene_bump_statistics(scene, array_namespace()), args.tolerance)
         print(f"normal model auto -> {why}")
     backend = args.backend
     if backend == "auto":
-        from ._backend import array_namespace
-        from ._render import choose_backend
+        from ._base.backend import array_namespace
+        from ._render.backends import choose_backend
         backend, why = choose_backend(scene, array_namespace())
         print(f"backend auto -> {why}")
     image = render_scene(scene, backend=backend, normal_model=model, scheme=scheme, spp=args.spp,
@@ -91,14 +91,14 @@ def cmd_render(args):
 
 def cmd_render_targets(args):
     """--lights N: a targets folder for `bumpfit fit` (images, manifest, true height)."""
-    from ._backend import init
-    from ._outputs import prepare_out_dir
+    from ._base.backend import init
+    from ._base.outdir import prepare_out_dir
     out = prepare_out_dir(args.out, args.force, resume=False)
     init(args.device, args.threads)
-    from ._ops import rotate_lights, with_resolution
-    from ._targets import write_targets
-    from ._xml import load_scene
-    from ._render import render_scene
+    from ._scene.ops import rotate_lights, with_resolution
+    from ._fit.targets import write_targets
+    from ._scene.scene_xml import load_scene
+    from ._render.backends import render_scene
     from dataclasses import replace
     scene, settings = load_scene(args.scene)
     if args.res:
@@ -122,8 +122,8 @@ def cmd_render_targets(args):
 
 
 def cmd_envmap(args):
-    from ._environment import default_environment
-    from ._io import write_exr
+    from ._scene.environment import default_environment
+    from ._base.files import write_exr
     out = Path(args.out)
     _check_output(out, args.force)
     img = default_environment(args.res[1], args.res[0])
@@ -132,11 +132,11 @@ def cmd_envmap(args):
 
 
 def cmd_validate_normals(args):
-    from ._backend import init
-    from ._outputs import prepare_out_dir
+    from ._base.backend import init
+    from ._base.outdir import prepare_out_dir
     out = prepare_out_dir(args.out, args.force, resume=False)
     init(args.device, args.threads)
-    from ._validate import validate_normals
+    from ._study.validate import validate_normals
     s = validate_normals(out, quick=args.quick)
     t = s["models"]["tangent"]
     print(f"tangent: error exponent in amplitude {t['fitted_amplitude_exponent']:.3f}; mean error passes 0.1 deg at "
@@ -147,11 +147,11 @@ def cmd_validate_normals(args):
 
 
 def cmd_bench(args):
-    from ._backend import init
-    from ._outputs import prepare_out_dir
+    from ._base.backend import init
+    from ._base.outdir import prepare_out_dir
     out = prepare_out_dir(args.out, args.force, resume=False)
     init(args.device, args.threads)
-    from ._bench import run_bench
+    from ._study.bench import run_bench
     run_bench(out, quick=args.quick, progress=not args.no_progress)
     print((out / "bench.md").read_text())
     print(f"wrote bench.json, bench.md, forward.csv, normal_models.csv, scaling.csv, fit.csv, forward_pareto.png, "

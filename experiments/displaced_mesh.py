@@ -42,7 +42,7 @@ def main():
     bf.init()
     import mitsuba as mi
     from scipy import ndimage
-    from bumpfit._mitsuba import scene_dict
+    from bumpfit._render.mitsuba_plugin import scene_dict
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     T = bf.array_namespace()
@@ -62,7 +62,7 @@ def main():
                             "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.8, 0.8, 0.8]}}}
             mesh = np.array(mi.render(mi.load_dict(d), spp=args.spp, seed=1))[..., :3]
         g_b, g_m = bump.mean(-1), mesh.mean(-1)
-        from bumpfit._shader import trace
+        from bumpfit._render.shader import trace
         hit = np.array(trace(replace(scene, height=None), T).hit, dtype=bool).reshape(args.res, args.res)
         band = ndimage.binary_dilation(hit, iterations=3) & ~ndimage.binary_erosion(hit, iterations=3)
         interior = hit & ~band
@@ -85,7 +85,7 @@ def main():
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from bumpfit._io import tonemap
+    from bumpfit._base.files import tonemap
     fig, axes = plt.subplots(3, len(panels), figsize=(4 * len(panels), 11), constrained_layout=True)
     for c, (amp, b, m, d) in enumerate(panels):
         axes[0, c].imshow(tonemap(b, 1.5))

@@ -26,12 +26,12 @@ def main():
     args = ap.parse_args()
     import bumpfit as bf
     bf.init()
-    from bumpfit._baselines import mitsuba_recipe
-    from bumpfit._fit import height_metrics, normal_mae_deg, texel_normals
-    from bumpfit._normals import angular_errors_deg
-    from bumpfit._observe import observed_mask
-    from bumpfit._report import fit_report
-    from bumpfit._shader import trace
+    from bumpfit._study.baselines import mitsuba_recipe
+    from bumpfit._fit.metrics import height_metrics, normal_mae_deg, texel_normals
+    from bumpfit._scene.normals import angular_errors_deg
+    from bumpfit._fit.observe import observed_mask
+    from bumpfit._study.report import fit_report
+    from bumpfit._render.shader import trace
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     T = bf.array_namespace()

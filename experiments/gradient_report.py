@@ -14,7 +14,7 @@ def main():
     bf.init()
     import drjit as dr
     import mitsuba as mi
-    from bumpfit._mitsuba import scene_dict
+    from bumpfit._render.mitsuba_plugin import scene_dict
     T = bf.array_namespace(double=True)
     rng = np.random.default_rng(0)
 

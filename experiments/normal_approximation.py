@@ -16,7 +16,7 @@ def main():
     args = ap.parse_args()
     import bumpfit
     bumpfit.init()
-    from bumpfit._validate import validate_normals
+    from bumpfit._study.validate import validate_normals
     Path(args.out).mkdir(parents=True, exist_ok=True)
     s = validate_normals(args.out, quick=args.quick)
     print({k: v for k, v in s.items() if k in ("law_check", "auto")})

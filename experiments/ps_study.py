@@ -24,7 +24,7 @@ def error_regions(data, error_map, rim_px=2, crease_deg=20.0):
     """Pixels within rim_px of the mask's edge; pixels whose true normal turns by more than
     crease_deg to a neighbour (occluding contours inside the object); the rest."""
     from scipy import ndimage
-    from bumpfit._normals import angular_errors_deg
+    from bumpfit._scene.normals import angular_errors_deg
     m = data.mask
     gt = data.normal_gt
     turn = np.zeros(m.shape)
@@ -46,8 +46,8 @@ def main():
     ap.add_argument("--data", default=str(Path(__file__).resolve().parents[1].parent / "shared/data/bunny-ps"))
     ap.add_argument("--out", default="out/ps_study")
     args = ap.parse_args()
-    from bumpfit._io import write_csv
-    from bumpfit._ps import PSConfig, fit_ps, load_diligent, select_lights
+    from bumpfit._base.files import write_csv
+    from bumpfit._capture.ps import PSConfig, fit_ps, load_diligent, select_lights
     data_dir = Path(args.data)
     if not data_dir.is_dir():
         raise SystemExit(f"no bunny-ps data at {data_dir} (pass --data)")

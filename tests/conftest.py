@@ -7,19 +7,19 @@ import pytest
 
 @pytest.fixture(scope="session", autouse=True)
 def backend():
-    from bumpfit._backend import init
+    from bumpfit._base.backend import init
     return init("cpu")
 
 
 @pytest.fixture
 def T():
-    from bumpfit._backend import array_namespace
+    from bumpfit._base.backend import array_namespace
     return array_namespace(double=False)
 
 
 @pytest.fixture
 def T64():
-    from bumpfit._backend import array_namespace
+    from bumpfit._base.backend import array_namespace
     return array_namespace(double=True)
 
 

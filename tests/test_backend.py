@@ -7,8 +7,8 @@ import sys
 
 import pytest
 
-from bumpfit._backend import choose_libllvm, find_libllvm, llvm_major_version
-from bumpfit._errors import BumpfitError
+from bumpfit._base.backend import choose_libllvm, find_libllvm, llvm_major_version
+from bumpfit._base.errors import BumpfitError
 
 
 @pytest.mark.parametrize("name,major", [("libLLVM-19.so", 19), ("libLLVM.so.19.1", 19),

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bumpfit._io import read_exr, write_exr
+from bumpfit._base.files import read_exr, write_exr
 from bumpfit.cli import main
 
 
@@ -191,12 +191,12 @@ def test_a_disk_that_fills_up_mid_write(tmp_path, capsys, monkeypatch):
 
 
 def test_sixteen_bit_png_targets_are_read_at_full_depth(good_targets, tmp_path):
-    from bumpfit._io import write_png16
+    from bumpfit._base.files import write_png16
     folder = tmp_path / "targets"
     shutil.copytree(good_targets, folder)
     img = np.clip(read_exr(folder / "target_000.exr"), 0, 1)
     write_png16(folder / "t0.png", img)
     edit_manifest(folder, lambda m: m["images"][0].__setitem__("file", "t0.png"))
-    from bumpfit._targets import load_targets
+    from bumpfit._fit.targets import load_targets
     loaded = load_targets(folder).images[0]
     assert np.abs(loaded - img).max() <= 0.5 / 65535 + 1e-7      # 16 bits kept, not 8

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from bumpfit._io import read_exr, read_image
+from bumpfit._base.files import read_exr, read_image
 from bumpfit.cli import main
 
 

@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bumpfit._io import read_exr, read_image
+from bumpfit._base.files import read_exr, read_image
 from bumpfit.cli import main
 
 SCENES = sorted(str(p) for p in Path("scenes").glob("*.xml"))
@@ -84,5 +84,5 @@ def test_argument_errors_exit_2(argv, capsys):
 
 def test_default_environment_file_matches_the_code():
     """scenes/default_env.exr is a cache of default_environment(): it must not drift."""
-    from bumpfit._environment import default_environment
+    from bumpfit._scene.environment import default_environment
     assert np.allclose(read_exr("scenes/default_env.exr"), default_environment(64, 128), atol=1e-6)

@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from bumpfit._io import read_exr
+from bumpfit._base.files import read_exr
 from bumpfit.cli import main
 
 # One thread: Dr.Jit's reverse-mode scatter-adds then sum in a fixed order and the fit is
@@ -57,7 +57,7 @@ def test_sigkill_then_resume_matches_the_uninterrupted_fit(setup, tmp_path, kill
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     # whatever the kill interrupted, every file under its final name is complete
-    from bumpfit._io import read_image, read_json
+    from bumpfit._base.files import read_image, read_json
     for p in out.iterdir():
         if p.name.startswith("."):
             continue                          # a temporary: never a final name

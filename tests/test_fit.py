@@ -5,11 +5,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from bumpfit._fit import FitConfig, ShaderProblem, fit, load_checkpoint, parse_schedule
-from bumpfit._geometry import Quad, Sphere
-from bumpfit._height import HeightField, orange_peel
-from bumpfit._scene import Camera, Material, Scene, rotating_light
-from bumpfit._shader import render, to_numpy
+from bumpfit._fit.config import FitConfig, parse_schedule
+from bumpfit._fit.shader_problem import ShaderProblem
+from bumpfit._fit.driver import fit
+from bumpfit._fit.checkpoint import load_checkpoint
+from bumpfit._scene.geometry import Quad, Sphere
+from bumpfit._scene.height import HeightField, orange_peel
+from bumpfit._scene.scene import Camera, Material, Scene, rotating_light
+from bumpfit._render.shader import render, to_numpy
 
 
 def tiny_problem(T, surface=None, texels=(16, 32), image=48, lights=8, ks=0.0):
@@ -27,7 +30,7 @@ def tiny_problem(T, surface=None, texels=(16, 32), image=48, lights=8, ks=0.0):
 def test_bridge_value_and_gradient_match_drjit(T):
     import jax
     import jax.numpy as jnp
-    from bumpfit._jax_bridge import make_jax_objective
+    from bumpfit._fit.jax_bridge import make_jax_objective
     scene, lights, targets, _ = tiny_problem(T, texels=(8, 16), image=24)
     cfg = FitConfig(schedule=((8, 16),))
     problem = ShaderProblem(scene, lights, targets, 0.01, cfg, T)
@@ -82,7 +85,7 @@ def test_resume_reproduces_the_uninterrupted_run(T, tmp_path):
     class Stop(Exception):
         pass
     # interrupt inside the second stage by making the checkpoint writer raise after it wrote
-    import bumpfit._fit as F
+    import bumpfit._fit.driver as F
     real = F._save_checkpoint
     calls = {"n": 0}
 
@@ -107,11 +110,11 @@ def test_resume_reproduces_the_uninterrupted_run(T, tmp_path):
 
 
 def test_checkpoint_with_other_options_is_refused(T, tmp_path):
-    from bumpfit._errors import BumpfitError
+    from bumpfit._base.errors import BumpfitError
     scene, lights, targets, truth = tiny_problem(T, texels=(8, 16), image=24)
     ckpt = tmp_path / "c.npz"
     cfg = FitConfig(iterations=20, schedule=((8, 16),), checkpoint_every=5)
-    F = pytest.importorskip("bumpfit._fit")
+    F = pytest.importorskip("bumpfit._fit.checkpoint")
     F._save_checkpoint(ckpt, cfg, 0, 5, {"x": np.zeros(8 * 16)}, None, [], 1.0)
     with pytest.raises(BumpfitError, match="different fit options"):
         load_checkpoint(ckpt, replace(cfg, lr=0.5))
@@ -130,7 +133,7 @@ def test_unobserved_input_is_reported_not_hidden(T):
 
 def test_parse_schedule():
     assert parse_schedule("16x32,64x128") == ((16, 32), (64, 128))
-    from bumpfit._errors import BumpfitError
+    from bumpfit._base.errors import BumpfitError
     for bad in ("16", "0x4", "axb", ""):
         with pytest.raises(BumpfitError):
             parse_schedule(bad)
@@ -154,6 +157,6 @@ def test_joint_albedo_and_specular_recovery(T):
 
 
 def test_joint_fitting_needs_adam():
-    from bumpfit._errors import BumpfitError
+    from bumpfit._base.errors import BumpfitError
     with pytest.raises(BumpfitError, match="adam"):
         FitConfig(optimizer="lbfgs", fit_albedo="constant").validate()

@@ -11,10 +11,10 @@ import drjit as dr
 import numpy as np
 import pytest
 
-from bumpfit._geometry import Sphere
-from bumpfit._height import HeightField, orange_peel
-from bumpfit._scene import Camera, Material, PointLight, Scene, rotating_light
-from bumpfit._shader import render
+from bumpfit._scene.geometry import Sphere
+from bumpfit._scene.height import HeightField, orange_peel
+from bumpfit._scene.scene import Camera, Material, PointLight, Scene, rotating_light
+from bumpfit._render.shader import render
 from helpers import central_difference, fd_step
 
 MODELS = ["exact", "tangent", "lecture"]
@@ -140,7 +140,7 @@ def test_mitsuba_height_gradient_matches_finite_differences(T, model):
     sum here, so the sum is taken in float64) divided by 2 eps stays below the 1% tolerance, and the truncation error (eps^2 x
     third derivative) is smaller still."""
     import mitsuba as mi
-    from bumpfit._mitsuba import scene_dict
+    from bumpfit._render.mitsuba_plugin import scene_dict
     scene = _scene(T, ks=0.0)
     scene = replace(scene, camera=Camera(width=24, height=24), lights=scene.lights[:1])
     ms = mi.load_dict(scene_dict(scene, model, "bilinear", "direct"))

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from bumpfit._errors import BumpfitError
-from bumpfit._height import HeightField, procedural_height
+from bumpfit._base.errors import BumpfitError
+from bumpfit._scene.height import HeightField, procedural_height
 from helpers import to_np
 
 

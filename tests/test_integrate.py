@@ -3,8 +3,8 @@ near-grazing seam does not drag the rest of the surface."""
 
 import numpy as np
 
-from bumpfit._integrate import height_normals, integrate_normals, interior
-from bumpfit._normals import angular_errors_deg
+from bumpfit._capture.integrate import height_normals, integrate_normals, interior
+from bumpfit._scene.normals import angular_errors_deg
 
 
 def test_smooth_surface_is_recovered_up_to_a_constant():

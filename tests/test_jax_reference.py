@@ -9,10 +9,10 @@ import pytest
 jax = pytest.importorskip("jax")
 jnp = jax.numpy
 
-from bumpfit._geometry import Sphere
-from bumpfit._height import HeightField
-from bumpfit._normals import perturbed_normal
-from bumpfit._shader import brdf_cos
+from bumpfit._scene.geometry import Sphere
+from bumpfit._scene.height import HeightField
+from bumpfit._scene.normals import perturbed_normal
+from bumpfit._render.shader import brdf_cos
 
 
 def jax_frame(u, v, R):

@@ -4,11 +4,11 @@ that a regression in any normal model fails; and the auto rule that uses it."""
 import numpy as np
 import pytest
 
-from bumpfit._geometry import Quad, Sphere
-from bumpfit._height import HeightField, SineBump, orange_peel
-from bumpfit._normal_law import choose_normal_model, lecture_error_rad, scene_bump_statistics, tangent_error_rad
-from bumpfit._normals import perturbed_normal
-from bumpfit._scene import Scene
+from bumpfit._scene.geometry import Quad, Sphere
+from bumpfit._scene.height import HeightField, SineBump, orange_peel
+from bumpfit._scene.normal_law import choose_normal_model, lecture_error_rad, scene_bump_statistics, tangent_error_rad
+from bumpfit._scene.normals import perturbed_normal
+from bumpfit._scene.scene import Scene
 from helpers import to_np
 
 
@@ -79,9 +79,9 @@ def test_auto_choice_keeps_the_measured_error_under_tolerance(T64, amplitude):
 
 def test_backend_auto_rule(T):
     from dataclasses import replace
-    from bumpfit._environment import LatLongEnvironment, default_environment
-    from bumpfit._render import choose_backend
-    from bumpfit._scene import Material, rotating_light, Camera
+    from bumpfit._scene.environment import LatLongEnvironment, default_environment
+    from bumpfit._render.backends import choose_backend
+    from bumpfit._scene.scene import Material, rotating_light, Camera
     peel = Scene(surface=Sphere(), height=HeightField(orange_peel(32, 64, seed=0), scale=0.004, T=T),
                  lights=[rotating_light(30, elevation_deg=20)], camera=Camera(width=32, height=32))
     assert choose_backend(peel, T)[0] == "shader"

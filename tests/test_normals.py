@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from bumpfit._geometry import Quad, Sphere
-from bumpfit._height import HeightField, SineBump
-from bumpfit._normals import perturbed_normal, unnormalized_normal
+from bumpfit._scene.geometry import Quad, Sphere
+from bumpfit._scene.height import HeightField, SineBump
+from bumpfit._scene.normals import perturbed_normal, unnormalized_normal
 from helpers import to_np
 
 
@@ -26,7 +26,7 @@ def _angles_deg(a, b):
 def test_exact_matches_analytic_sphere_normal(double, amplitude, k):
     """d = a sin(k phi) on the unit sphere: the displaced surface is r(theta, phi) = 1 + d(phi),
     whose normal (from the gradient of |x| - r) is r_hat - (dr/dphi) / (r sin(theta)) phi_hat."""
-    from bumpfit._backend import array_namespace
+    from bumpfit._base.backend import array_namespace
     T = array_namespace(double)
     sphere = Sphere()                       # poles on +y, Mitsuba's (u, v) = (phi/2pi, theta/pi)
     uv, u, v = _uv_grid(T)
@@ -129,7 +129,7 @@ def test_zero_height_reproduces_the_unbumped_normal(T, scheme, model):
 
 
 def test_normalization_cube_map_error_falls_with_resolution(T, rng):
-    from bumpfit._cubemap import NormalizationCubeMap
+    from bumpfit._scene.cubemap import NormalizationCubeMap
     v = rng.normal(size=(5000, 3))
     w = T.Array3(*(T.Float(v[:, c]) for c in range(3)))
     errs = []

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from bumpfit._io import read_exr, write_png16
+from bumpfit._base.files import read_exr, write_png16
 from bumpfit.cli import main
 
 
@@ -139,8 +139,8 @@ def test_few_lights_stay_finite(tmp_path):
 
 
 def test_resume_after_interrupt_matches_the_uninterrupted_fit(tmp_path, monkeypatch):
-    from bumpfit import _ps
-    from bumpfit._diligent import load_diligent
+    from bumpfit._capture import ps as _ps
+    from bumpfit._capture.diligent import load_diligent
     data = load_diligent(make_capture(tmp_path / "cap", offset=0.1, highlights=True), progress=False)
     cfg = _ps.PSConfig(rounds=12, checkpoint_every=5)
     full = _ps.fit_ps(data, cfg, progress=False)
@@ -177,7 +177,7 @@ def test_cli_resume_needs_a_checkpoint(tmp_path, capsys):
 
 
 def test_cli_ctrl_c_then_resume(tmp_path, capsys, monkeypatch):
-    from bumpfit import _ps
+    from bumpfit._capture import ps as _ps
     cap = make_capture(tmp_path / "cap")
     real_round, calls = _ps._irls_round, {"n": 0}
 

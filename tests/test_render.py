@@ -5,12 +5,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from bumpfit._environment import LatLongEnvironment, default_environment
-from bumpfit._geometry import Quad, Sphere
-from bumpfit._height import HeightField, orange_peel
-from bumpfit._mitsuba import render_mitsuba, scene_dict
-from bumpfit._scene import Camera, Material, Scene, rotating_light
-from bumpfit._shader import render, to_numpy
+from bumpfit._scene.environment import LatLongEnvironment, default_environment
+from bumpfit._scene.geometry import Quad, Sphere
+from bumpfit._scene.height import HeightField, orange_peel
+from bumpfit._render.mitsuba_plugin import render_mitsuba, scene_dict
+from bumpfit._scene.scene import Camera, Material, Scene, rotating_light
+from bumpfit._render.shader import render, to_numpy
 
 
 def _scene(surface, amplitude=0.01, res=48, ks=0.3):
@@ -65,7 +65,7 @@ def test_cube_map_and_lat_long_lookups_agree(T, rng):
 
 def test_cube_map_strip_round_trip(rng):
     faces = rng.uniform(size=(6, 4, 4, 3)).astype(np.float32)
-    from bumpfit._environment import CubeMapEnvironment
+    from bumpfit._scene.environment import CubeMapEnvironment
     cube = CubeMapEnvironment(faces)
     assert np.array_equal(CubeMapEnvironment.from_strip(cube.to_strip()).faces, faces)
 

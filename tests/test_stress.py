@@ -9,12 +9,12 @@ import drjit as dr
 import numpy as np
 import pytest
 
-from bumpfit._cubemap import NormalizationCubeMap
-from bumpfit._environment import LatLongEnvironment, default_environment
-from bumpfit._geometry import Quad, Sphere
-from bumpfit._height import HeightField, orange_peel
-from bumpfit._scene import Camera, DirectionalLight, Material, PointLight, Scene, rotating_light
-from bumpfit._shader import render, shade_normals, to_numpy, trace
+from bumpfit._scene.cubemap import NormalizationCubeMap
+from bumpfit._scene.environment import LatLongEnvironment, default_environment
+from bumpfit._scene.geometry import Quad, Sphere
+from bumpfit._scene.height import HeightField, orange_peel
+from bumpfit._scene.scene import Camera, DirectionalLight, Material, PointLight, Scene, rotating_light
+from bumpfit._render.shader import render, shade_normals, to_numpy, trace
 
 
 def base(surface=None, scale=0.01, texels=(16, 32), res=24, lights=None, material=None, camera=None, env=None):
@@ -106,7 +106,7 @@ def test_stress(T, name):
         assert np.array(flipped).any(), "normals turned away from the viewer must be flagged"
     # energy: a Lambertian pixel can't exceed albedo / pi x the largest irradiance
     if scene.lights and not scene.material.ks and not scene.environment:
-        from bumpfit._shader import light_at
+        from bumpfit._render.shader import light_at
         E = max(float(np.max(np.array(c))) for c in light_at(scene.lights[0], trace(s, T).sp.p, T)[1])
         assert to_numpy(images[0], scene.camera).max() <= max(scene.material.albedo) / math.pi * E * (1 + 1e-5)
 
@@ -114,7 +114,8 @@ def test_stress(T, name):
 @pytest.mark.parametrize("lights,ok", [([rotating_light(20)] * 4, False), ([rotating_light(0)], False),
                                        ([rotating_light(a, elevation_deg=25) for a in (0, 60, 120, 300)], True)])
 def test_ill_posed_fits_are_reported(T, lights, ok):
-    from bumpfit._fit import FitConfig, fit
+    from bumpfit._fit.config import FitConfig
+    from bumpfit._fit.driver import fit
     scene = base(texels=(8, 16))
     targets = [to_numpy(i, scene.camera) for i in render(scene, lights=lights, T=T)]
     r = fit(replace(scene, height=None), lights, targets, 0.01, FitConfig(iterations=5, schedule=((8, 16),), levels=2),
@@ -126,7 +127,7 @@ def test_ill_posed_fits_are_reported(T, lights, ok):
 
 @pytest.mark.parametrize("name", ["pole facing camera, exact", "huge d (scale 10, exact)", "light placed on the surface"])
 def test_stress_mitsuba(name):
-    from bumpfit._mitsuba import render_mitsuba
+    from bumpfit._render.mitsuba_plugin import render_mitsuba
     key = name if name in CONFIGS else "huge d (scale 10), exact"
     scene, opts = CONFIGS[key]()
     img = render_mitsuba(scene, normal_model=opts.get("normal_model", "tangent"), spp=4)[0]

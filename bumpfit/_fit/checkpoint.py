@@ -1,0 +1,58 @@
+"""Checkpoints of a fit: the optimiser's variables and Adam states mid-stage, or the composed
+height at a stage boundary, with the log and elapsed time, fingerprinted by the fit's options."""
+
+from __future__ import annotations
+
+import json
+
+import drjit as dr
+import numpy as np
+
+from .._base.files import read_checkpoint, write_checkpoint
+
+
+CHECKPOINT = "checkpoint.npz"
+
+
+def _save_checkpoint(path, cfg, stage, it, variables, adam, log, elapsed, height=None, material=None):
+    """variables/adam: the optimiser's arrays and Adam states by name, mid-stage; or, at a
+    stage boundary, None plus the composed height (and material unknowns) the next stage starts from."""
+    payload = {"stage": np.array(stage), "it": np.array(it),
+               "elapsed": np.array(elapsed), "log": np.array(json.dumps(log))}
+    for key, value in (variables or {}).items():
+        payload[f"var_{key}"] = np.asarray(value, np.float64)
+    for key, (t, m, v) in (adam or {}).items():
+        payload.update({f"adam_{key}_t": np.array(t), f"adam_{key}_m": np.asarray(m, np.float32),
+                        f"adam_{key}_v": np.asarray(v, np.float32)})
+    if height is not None:
+        payload["height"] = np.asarray(height, np.float64)
+    if material is not None:
+        payload["material"] = np.asarray(material, np.float64)
+    write_checkpoint(path, cfg.fingerprint(), payload)
+
+
+def load_checkpoint(path, cfg):
+    data = read_checkpoint(path, cfg.fingerprint(),
+                           "was written with different fit options; rerun with the same options to resume")
+    variables = {k[4:]: v for k, v in data.items() if k.startswith("var_")} or None
+    adam = {k[5:-2]: (int(data[k]), data[k[:-2] + "_m"], data[k[:-2] + "_v"]) for k in data
+            if k.startswith("adam_") and k.endswith("_t")} or None
+    return {"stage": int(data["stage"]), "it": int(data["it"]), "values": variables, "adam": adam,
+            "height": data.get("height"), "material": data.get("material"), "log": json.loads(str(data["log"])),
+            "elapsed": float(data["elapsed"])}
+
+
+def _adam_states(opt):
+    out = {}
+    for key in opt.keys():
+        t, m, v, _ = opt.state[key][3]
+        out[key] = (int(np.array(t).ravel()[0]) if isinstance(t, dr.ArrayBase) else int(t), np.array(m), np.array(v))
+    return out
+
+
+def _restore_adam(opt, adam, T):
+    for key, (t, m, v) in adam.items():
+        # drjit 1.5's Adam keeps (value, promoted, lr, (t, m, v, v_max)) per parameter
+        value, promoted, lr, (t0, _, _, _) = opt.state[key]
+        opt.state[key] = (value, promoted, lr, (T.UInt([t]) if isinstance(t0, dr.ArrayBase) else t,
+                                                T.Float(m), T.Float(v), None))

@@ -1,0 +1,79 @@
+"""What a fit is asked to do: optimiser, schedule, loss, parametrisation, models (FitConfig)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field
+
+from .._base.errors import BumpfitError
+from .observe import ObservePolicy
+
+
+OPTIMIZERS = ("adam", "lbfgs", "ncg")
+
+
+LOSSES = ("l2", "l1", "huber")
+
+
+@dataclass
+class FitConfig:
+    optimizer: str = "adam"
+    iterations: int = 300                 # total, split over the schedule's stages
+    schedule: tuple = ((64, 128),)        # coarse-to-fine stages (H, W); the pyramid does the rest
+    lr: float = 0.02                      # Adam step, in units of height_scale
+    lr_decay: bool = False
+    fit_albedo: str = "none"              # none (known) | constant | texel: recovered jointly
+    fit_specular: bool = False            # recover ks and the shininess jointly
+    levels: int = 5                       # pyramid levels of the height parametrisation (1: plain texels)
+    smoothness: float = 1e-6
+    loss: str = "l2"
+    huber_delta: float = 0.01
+    normal_model: str = "tangent"
+    scheme: str = "bilinear"
+    backend: str = "shader"
+    supersample: int = 1
+    spp: int = 4                          # Mitsuba backend samples per pixel
+    checkpoint_every: int = 25
+    observe: ObservePolicy = field(default_factory=ObservePolicy)
+
+    def validate(self):
+        if self.optimizer not in OPTIMIZERS:
+            raise BumpfitError(f"unknown optimizer {self.optimizer!r}; choose from {', '.join(OPTIMIZERS)}")
+        if self.loss not in LOSSES:
+            raise BumpfitError(f"unknown loss {self.loss!r}; choose from {', '.join(LOSSES)}")
+        if self.backend not in ("shader", "mitsuba"):
+            raise BumpfitError(f"unknown backend {self.backend!r}; choose shader or mitsuba")
+        if self.iterations < len(self.schedule):
+            raise BumpfitError(f"need at least one iteration per stage ({len(self.schedule)} stages)")
+        if self.fit_albedo not in ("none", "constant", "texel"):
+            raise BumpfitError(f"--fit-albedo must be none, constant or texel, got {self.fit_albedo!r}")
+        if (self.fit_albedo != "none" or self.fit_specular) and self.optimizer != "adam":
+            raise BumpfitError("joint albedo / specular fitting is implemented for --optimizer adam only")
+        if self.levels < 1:
+            raise BumpfitError("levels must be at least 1")
+        if not self.schedule or any(min(s) < 1 for s in self.schedule):
+            raise BumpfitError("the resolution schedule needs positive H x W entries")
+        if self.smoothness < 0 or (self.optimizer == "adam" and not self.lr > 0):
+            raise BumpfitError("smoothness must be >= 0 and lr > 0")
+        return self
+
+    def fingerprint(self) -> str:
+        return hashlib.sha256(json.dumps(asdict(self), sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+    def stage_iterations(self):
+        n = len(self.schedule)
+        base = [self.iterations // n] * n
+        base[-1] += self.iterations - sum(base)       # the finest stage takes the remainder
+        return base
+
+
+def parse_schedule(text: str):
+    """'16x32,32x64,64x128' -> ((16, 32), (32, 64), (64, 128)) as H x W."""
+    try:
+        stages = tuple(tuple(int(x) for x in s.lower().split("x")) for s in text.split(","))
+    except ValueError:
+        raise BumpfitError(f"a schedule is HxW[,HxW...], e.g. 16x32,64x128; got {text!r}") from None
+    if not stages or any(len(s) != 2 or min(s) < 1 for s in stages):
+        raise BumpfitError(f"a schedule is HxW[,HxW...] with positive sizes; got {text!r}")
+    return stages

@@ -1,0 +1,178 @@
+"""The gradient loop: recover d(u, v) from images under a rotating light.
+
+Unknown: the height map D (in units of the nominal ``height_scale``), coarse to fine over a
+schedule of resolutions. Objective: image loss (L2, L1 or Huber) over every pixel of every
+target plus ``smoothness`` x mean squared texel difference of D. Gauge: a constant offset of
+D is invisible to the tangent model on any surface and to every model on the polygon, and all
+but invisible to the exact model on the sphere (through d n_u); after every step D is shifted so
+that its mean over observed texels is zero, and metrics compare heights after removing the
+mean difference over observed texels.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import drjit as dr
+import numpy as np
+
+from .checkpoint import _adam_states, _restore_adam, _save_checkpoint, load_checkpoint
+from .config import FitConfig
+from .metrics import height_metrics, normal_mae_deg, texel_normals
+from .observe import observed_mask
+from .params import MaterialParam, Pyramid, resample
+from .shader_problem import ShaderProblem
+
+
+@dataclass
+class FitResult:
+    height: np.ndarray            # world units, finest resolution
+    observed: np.ndarray          # bool mask
+    log: list                     # dict rows
+    metrics: dict
+    renders: list                 # (H, W, 3) fitted images
+
+
+def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=None, progress=True,
+        checkpoint=None, resume=False):
+    """Recover the height map. ``truth`` (world units, any resolution) enables error metrics.
+
+    checkpoint: a path written every ``cfg.checkpoint_every`` iterations and on Ctrl-C;
+    resume: continue from it (same options required).
+    """
+    from tqdm.auto import tqdm
+    from .._base.backend import array_namespace
+    cfg.validate()
+    T = T or array_namespace()
+    if cfg.backend == "mitsuba":
+        from .mitsuba_problem import MitsubaProblem
+        problem = MitsubaProblem(scene, lights, targets, height_scale, cfg, T)
+    else:
+        problem = ShaderProblem(scene, lights, targets, height_scale, cfg, T)
+    wrap_u = scene.surface.wrap_u
+    stage_iters = cfg.stage_iterations()
+    state = {"stage": 0, "it": 0, "values": None, "adam": None, "height": None, "log": [], "elapsed": 0.0}
+    if resume:
+        state = load_checkpoint(checkpoint, cfg)
+    log = state["log"]
+    done = sum(stage_iters[:state["stage"]]) + state["it"]
+    bar = tqdm(total=cfg.iterations, initial=done, disable=not progress, desc="fit", unit="it",
+               dynamic_ncols=True, leave=True)
+    t_start = time.perf_counter() - state["elapsed"]
+    # optimiser variables mid-stage (by name); composed height (D units) and material unknowns
+    variables, height, mvalues = state["values"], state["height"], state.get("material")
+    mparam = MaterialParam(scene.material, cfg, tuple(cfg.schedule[-1]), wrap_u, T)
+    if mvalues is None:
+        mvalues = mparam.initial()
+    try:
+        for s in range(state["stage"], len(cfg.schedule)):
+            shape = tuple(cfg.schedule[s])
+            mask, _ = observed_mask(problem.hits, lights, shape, wrap_u, cfg.observe, T)
+            param = Pyramid(shape, cfg.levels, wrap_u, mask, T)
+            truth_s = resample(truth, shape, wrap_u, T) if truth is not None else None
+            resuming = s == state["stage"] and variables is not None
+            if not resuming:
+                start = np.zeros(shape) if height is None else resample(height, shape, wrap_u, T)
+                variables = {"x": param.initial(start)}
+                if mparam.size:
+                    variables["m"] = mvalues
+            start_it = state["it"] if resuming else 0
+
+            def record(it, loss, height_of):
+                """Log one iteration; height_of() gives the current height (D units), asked for
+                only when metrics are due."""
+                row = {"stage": s, "iteration": sum(stage_iters[:s]) + it + 1, "resolution": f"{shape[0]}x{shape[1]}",
+                       "seconds": time.perf_counter() - t_start, "loss": loss}
+                if truth_s is not None and ((it + 1) % 10 == 0 or it + 1 == stage_iters[s]):
+                    row.update(height_metrics(height_of().reshape(shape) * height_scale, truth_s, mask))
+                log.append(row)
+                bar.set_postfix(res=row["resolution"], loss=f"{loss:.3e}", refresh=False)
+                bar.update(1)
+
+            def save(it, vals, adam):
+                if checkpoint:
+                    _save_checkpoint(checkpoint, cfg, s, it, vals, adam, log, time.perf_counter() - t_start)
+
+            def objective(v):
+                material = mparam.material(v["m"]) if "m" in v else None
+                return problem.loss(param.compose(v["x"]), shape, material)
+            if cfg.optimizer == "adam":
+                variables = _run_adam(objective, param, cfg, variables, start_it, stage_iters[s],
+                                      state["adam"] if resuming else None, record, save, T)
+            else:
+                variables = {"x": _run_optimistix(lambda x: objective({"x": x}), param, cfg, variables["x"],
+                                                  stage_iters[s], record, T)}
+            coeffs = variables["x"]
+            mvalues = variables.get("m", mvalues)
+            height = np.array(param.compose(T.Float(coeffs.astype(np.float32))), dtype=np.float64).reshape(shape)
+            if s + 1 < len(cfg.schedule) and checkpoint:
+                _save_checkpoint(checkpoint, cfg, s + 1, 0, None, None, log, time.perf_counter() - t_start,
+                                 height=height, material=mvalues)
+    finally:
+        bar.close()
+    shape = tuple(cfg.schedule[-1])
+    world = height * height_scale
+    fitted_material = mparam.material(T.Float(np.asarray(mvalues, np.float32))) if mparam.size else None
+    renders = [problem.to_numpy(img) for img in
+               problem.render(T.Float(height.ravel().astype(np.float32)), shape, fitted_material)]
+    metrics = {"final_loss": log[-1]["loss"] if log else None, "iterations": cfg.iterations,
+               "seconds": time.perf_counter() - t_start, "optimizer": cfg.optimizer, "backend": cfg.backend,
+               "observed_fraction": float(mask.mean()), "normal_model": cfg.normal_model, "scheme": cfg.scheme,
+               "resolution": f"{shape[0]}x{shape[1]}", "levels": cfg.levels, **mparam.describe(np.asarray(mvalues), mask)}
+    if truth is not None:
+        truth_f = resample(truth, shape, wrap_u, T)
+        metrics.update(height_metrics(world, truth_f, mask))
+        metrics["normal_mae_deg"] = normal_mae_deg(
+            texel_normals(scene, world, cfg.normal_model, cfg.scheme, T),
+            texel_normals(scene, truth_f, cfg.normal_model, cfg.scheme, T), mask)
+    if not mask.any():
+        metrics["warning"] = "no texel is observed: the targets constrain nothing (check lights and camera)"
+    return FitResult(height=world, observed=mask, log=log, metrics=metrics, renders=renders)
+
+
+def _run_adam(objective, param, cfg, variables, start_it, n_iters, adam, record, save, T):
+    """Adam over named variables ('x': height coefficients, 'm': material unknowns)."""
+    from drjit.opt import Adam
+    opt = Adam(lr=cfg.lr)
+    for key, value in variables.items():
+        opt[key] = T.Float(np.asarray(value, np.float32))
+    if adam is not None:
+        _restore_adam(opt, adam, T)
+    snapshot = lambda: {k: np.array(opt[k], dtype=np.float64) for k in variables}
+    it = start_it
+    try:
+        while it < n_iters:
+            # optionally decay the step to 1/10 over the stage: late steps polish
+            opt.set_learning_rate(cfg.lr * 0.1 ** (it / max(n_iters - 1, 1)) if cfg.lr_decay else cfg.lr)
+            loss = objective({k: opt[k] for k in variables})
+            dr.backward(loss)
+            opt.step()
+            dr.eval(*[opt[k] for k in variables])
+            it += 1
+            x = opt["x"]
+            record(it - 1, float(loss[0]), lambda: np.array(param.compose(x), dtype=np.float64))
+            if cfg.checkpoint_every and it % cfg.checkpoint_every == 0 and it < n_iters:
+                save(it, snapshot(), _adam_states(opt))
+    except KeyboardInterrupt:
+        save(it, snapshot(), _adam_states(opt))
+        raise
+    return snapshot()
+
+
+def _run_optimistix(objective, param, cfg, coeffs, n_iters, record, T):
+    from .jax_bridge import minimise
+    evals = {"n": 0}
+
+    def value_and_grad(x):
+        x = T.Float(np.asarray(x, np.float32))
+        dr.enable_grad(x)
+        loss = objective(x)
+        dr.backward(loss)
+        value = float(loss[0])
+        if evals["n"] < n_iters:          # an iteration = one loss-and-gradient evaluation
+            record(evals["n"], value, lambda: np.array(param.compose(dr.detach(x)), dtype=np.float64))
+        evals["n"] += 1
+        return value, np.array(dr.grad(x), dtype=np.float64)
+    x, _ = minimise(value_and_grad, coeffs, cfg.optimizer, max_steps=n_iters)
+    return x

@@ -1,0 +1,26 @@
+"""Writing a fit's results into an output folder (every file atomically)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .._base.files import write_csv, write_exr, write_json, write_png
+
+
+def write_fit_outputs(out, result, normals):
+    out = Path(out)
+    written = []
+    write_exr(out / "height.exr", result.height.astype(np.float32))
+    write_exr(out / "normals.exr", normals.astype(np.float32))
+    write_png(out / "observed.png", result.observed.astype(np.float32), linear=False)
+    written += ["height.exr", "normals.exr", "observed.png"]
+    for k, img in enumerate(result.renders):
+        write_exr(out / f"fit_{k:03d}.exr", img)
+        write_png(out / f"fit_{k:03d}.png", img)
+    written.append(f"fit_000..{len(result.renders) - 1:03d}.exr/.png")
+    write_csv(out / "log.csv", result.log)
+    write_json(out / "metrics.json", result.metrics)
+    written += ["log.csv", "metrics.json"]
+    return written

@@ -1,0 +1,131 @@
+"""The unknowns of a fit and how they make a height and a material: the height pyramid (a sum of
+upsampled grids), the material vector (albedo, specular lobe) and bilinear resampling between
+resolutions."""
+
+from __future__ import annotations
+
+import math
+
+import drjit as dr
+import numpy as np
+
+from .._scene.height import HeightField
+from .._scene.scene import Material
+
+
+def resample(height: np.ndarray, shape, wrap_u: bool, T) -> np.ndarray:
+    """Bilinear resampling of a height array to ``shape`` (same texel-centre convention)."""
+    H, W = shape
+    v, u = np.meshgrid((np.arange(H) + 0.5) / H, (np.arange(W) + 0.5) / W, indexing="ij")
+    hf = HeightField(np.asarray(height, np.float64), wrap_u=wrap_u, T=T)
+    d, _, _ = hf.eval(T.Array2(T.Float(u.ravel()), T.Float(v.ravel())), "bilinear")
+    return np.array(d, dtype=np.float64).reshape(H, W)
+
+
+class Pyramid:
+    """Height as a sum of bilinearly upsampled grids at 1, 1/2, 1/4, ... resolution.
+
+    Image losses constrain slopes, so the low-frequency part of the height is what gradient
+    descent on texels learns slowest; in this parametrisation a coarse coefficient moves a whole
+    region at once, and every level converges at a similar rate. The gauge is applied to the
+    composed height: its mean over observed texels is zero.
+    """
+
+    def __init__(self, shape, levels, wrap_u, mask, T):
+        H, W = shape
+        self.shape, self.wrap_u, self.T = tuple(shape), wrap_u, T
+        self.shapes = []
+        for level in range(levels):
+            s = (max(1, H >> level), max(1, W >> level))
+            if s in self.shapes:
+                break
+            self.shapes.append(s)
+        self.offsets = np.cumsum([0] + [h * w for h, w in self.shapes]).tolist()
+        v, u = np.meshgrid((np.arange(H) + 0.5) / H, (np.arange(W) + 0.5) / W, indexing="ij")
+        self.uv = T.Array2(T.Float(u.ravel()), T.Float(v.ravel()))
+        self.mask = T.Float(mask.ravel().astype(np.float32))
+        self.count = max(float(mask.sum()), 1.0)
+
+    @property
+    def size(self):
+        return self.offsets[-1]
+
+    def initial(self, height: np.ndarray) -> np.ndarray:
+        """Coefficients whose composition is ``height`` (all of it in the finest level)."""
+        x = np.zeros(self.size)
+        x[:self.offsets[1]] = np.asarray(height, float).ravel()
+        return x
+
+    def compose(self, coeffs):
+        T = self.T
+        D = 0.0
+        for k, shape in enumerate(self.shapes):
+            part = dr.gather(T.Float, coeffs, dr.arange(T.UInt, self.offsets[k], self.offsets[k + 1]))
+            if k == 0:
+                D = D + part
+            else:
+                D = D + HeightField.from_values(part, shape, 1.0, self.wrap_u, T=T).eval(self.uv, "bilinear")[0]
+        return D - dr.sum(D * self.mask) / self.count
+
+
+class MaterialParam:
+    """Albedo (constant or per texel of the final resolution) and specular lobe as one vector of
+    unknowns: log albedo (positive), ks through |.|, log shininess. Starts from grey 0.5, ks 0.05,
+    shininess 20 (or the scene's values for whatever is not fitted)."""
+
+    def __init__(self, material, cfg, shape, wrap_u, T):
+        self.base, self.cfg, self.shape, self.wrap_u, self.T = material, cfg, tuple(shape), wrap_u, T
+        n_albedo = {"none": 0, "constant": 3, "texel": 3 * shape[0] * shape[1]}[cfg.fit_albedo]
+        self.n_albedo = n_albedo
+        self.size = n_albedo + (2 if cfg.fit_specular else 0)
+
+    def initial(self):
+        x = np.zeros(self.size)
+        x[:self.n_albedo] = math.log(0.5)
+        if self.cfg.fit_specular:
+            x[self.n_albedo:] = (0.05, math.log(20.0))
+        return x
+
+    def material(self, m):
+        """A Material whose fitted fields are Dr.Jit expressions of m."""
+        T, cfg = self.T, self.cfg
+        albedo, ks, e = self.base.albedo, self.base.ks, self.base.shininess
+        if cfg.fit_albedo == "constant":
+            albedo = T.Array3(*(dr.exp(dr.gather(T.Float, m, c)) for c in range(3)))
+        elif cfg.fit_albedo == "texel":
+            albedo = AlbedoTexture(self, m)
+        if cfg.fit_specular:
+            ks = dr.abs(dr.gather(T.Float, m, self.n_albedo))
+            e = dr.exp(dr.gather(T.Float, m, self.n_albedo + 1))
+        return _material(albedo, ks, e, self.base.kr)
+
+    def describe(self, m_np, observed):
+        out = {}
+        if self.cfg.fit_albedo == "constant":
+            out["fitted_albedo"] = np.exp(m_np[:3]).tolist()
+        elif self.cfg.fit_albedo == "texel":
+            per_texel = np.exp(m_np[:self.n_albedo]).reshape(-1, 3)
+            keep = observed.ravel() if observed.any() else np.ones(len(per_texel), bool)
+            out["fitted_albedo_mean_observed"] = per_texel[keep].mean(0).tolist()
+        if self.cfg.fit_specular:
+            out["fitted_ks"] = float(abs(m_np[self.n_albedo]))
+            out["fitted_shininess"] = float(np.exp(m_np[self.n_albedo + 1]))
+        return out
+
+
+def _material(albedo, ks, shininess, kr):
+    return Material(albedo=albedo, ks=ks, shininess=shininess, kr=kr)
+
+
+class AlbedoTexture:
+    """Per-texel RGB albedo (exp of the unknowns), bilinear over (u, v) like the height."""
+
+    def __init__(self, param, m):
+        T, (H, W) = param.T, param.shape
+        idx = dr.arange(T.UInt, H * W)
+        self.channels = [HeightField.from_values(dr.exp(dr.gather(T.Float, m, idx * 3 + c)), (H, W), 1.0,
+                                                 param.wrap_u, T=T) for c in range(3)]
+        self.T = T
+
+    def eval_rgb(self, uv):
+        return self.T.Array3(*(ch.eval(uv, "bilinear")[0] for ch in self.channels))

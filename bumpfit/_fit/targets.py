@@ -1,0 +1,110 @@
+"""Target folders: images of one scene under several lights, plus ``manifest.json``.
+
+manifest.json::
+
+    {"format": "bumpfit-targets", "version": 1,
+     "scene": {surface, material, camera},          # see _scene/serialize.py
+     "normal_model": "tangent", "scheme": "bilinear",
+     "height": {"shape": [H, W], "scale": 0.006},  # the height map's size and nominal scale
+     "true_height": "height_true.exr",              # optional: world-unit truth, for metrics
+     "images": [{"file": "target_000.exr", "light": {...}, "angle_deg": 0.0}, ...]}
+
+Images are linear EXR, or 16-bit PNG (read at full depth, radiance = value / 65535).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .._base.errors import BumpfitError
+from .._base.files import read_exr, read_image, read_json, write_exr, write_json, write_png
+from .._scene.serialize import light_from_json, light_to_json, scene_from_json, scene_to_json
+
+MANIFEST = "manifest.json"
+
+
+@dataclass
+class Targets:
+    scene: object
+    lights: list
+    images: list                 # (H, W, 3) float32 arrays
+    angles: list
+    height_shape: tuple
+    height_scale: float
+    normal_model: str
+    scheme: str
+    true_height: np.ndarray | None
+    folder: Path
+
+
+def write_targets(folder, scene, lights, images, angles, height_shape, height_scale, normal_model, scheme,
+                  true_height=None):
+    folder = Path(folder)
+    entries = []
+    for k, (light, img, angle) in enumerate(zip(lights, images, angles)):
+        name = f"target_{k:03d}.exr"
+        write_exr(folder / name, img)
+        write_png(folder / f"target_{k:03d}.png", img)
+        entries.append({"file": name, "light": light_to_json(light), "angle_deg": float(angle)})
+    manifest = {"format": "bumpfit-targets", "version": 1, "scene": scene_to_json(scene),
+                "normal_model": normal_model, "scheme": scheme,
+                "height": {"shape": [int(height_shape[0]), int(height_shape[1])], "scale": float(height_scale)},
+                "images": entries}
+    if true_height is not None:
+        write_exr(folder / "height_true.exr", true_height)
+        manifest["true_height"] = "height_true.exr"
+    write_json(folder / MANIFEST, manifest)
+
+
+def load_targets(folder) -> Targets:
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise BumpfitError(f"no such targets folder: {folder}")
+    mpath = folder / MANIFEST
+    if not mpath.is_file():
+        raise BumpfitError(f"{folder} has no {MANIFEST}")
+    m = read_json(mpath)
+    where = str(mpath)
+    if not isinstance(m, dict) or not isinstance(m.get("images"), list) or not m["images"]:
+        raise BumpfitError(f"{where}: expected an object with a non-empty 'images' list")
+    scene = scene_from_json(m.get("scene", {}), where)
+    lights, images, angles = [], [], []
+    for k, entry in enumerate(m["images"]):
+        if not isinstance(entry, dict) or "file" not in entry or "light" not in entry:
+            raise BumpfitError(f"{where}: image entry {k} needs 'file' and 'light'")
+        img = read_image(folder / str(entry["file"]))
+        if img.ndim == 2:
+            img = np.repeat(img[..., None], 3, -1)
+        if img.ndim != 3 or img.shape[2] not in (3, 4):
+            raise BumpfitError(f"{folder / entry['file']}: expected an RGB image, got shape {img.shape}")
+        img = img[..., :3]
+        if not np.all(np.isfinite(img)):
+            raise BumpfitError(f"{folder / entry['file']} has NaN or Inf pixels")
+        if images and img.shape != images[0].shape:
+            raise BumpfitError(f"{entry['file']} is {img.shape[1]} x {img.shape[0]} but "
+                               f"{m['images'][0]['file']} is {images[0].shape[1]} x {images[0].shape[0]}")
+        lights.append(light_from_json(entry["light"], f"{where} image {k}"))
+        images.append(img)
+        angles.append(float(entry.get("angle_deg", 0.0)))
+    H, W = images[0].shape[:2]
+    if (scene.camera.width, scene.camera.height) != (W, H):
+        from dataclasses import replace
+        scene = replace(scene, camera=replace(scene.camera, width=W, height=H))
+    h = m.get("height", {})
+    try:
+        shape = (int(h["shape"][0]), int(h["shape"][1]))
+        scale = float(h.get("scale", 0.01))
+    except (KeyError, TypeError, ValueError, IndexError):
+        raise BumpfitError(f"{where}: 'height' needs 'shape': [H, W] and a 'scale'") from None
+    if min(shape) < 1 or not scale > 0:
+        raise BumpfitError(f"{where}: height shape must be positive and scale > 0")
+    truth = None
+    if m.get("true_height"):
+        truth = read_exr(folder / str(m["true_height"]))
+        truth = truth[..., 0] if truth.ndim == 3 else truth
+    return Targets(scene=scene, lights=lights, images=images, angles=angles, height_shape=shape,
+                   height_scale=scale, normal_model=str(m.get("normal_model", "tangent")),
+                   scheme=str(m.get("scheme", "bilinear")), true_height=truth, folder=folder)

@@ -1,0 +1,185 @@
+"""The deterministic per-pixel shader: bumpfit's fast, noise-free, differentiable renderer.
+
+One analytic ray-surface hit per (sub)pixel, the height field's derivatives, a perturbed normal,
+then Lambert + Blinn-Phong for each light plus a mirror lookup of the environment. There are no
+cast shadows; the base surface's own attached shadow (n . l <= 0 for the unbumped normal) is
+kept, as Mitsuba's integrators see it. Every step is Dr.Jit arithmetic, so one call records a
+graph that reverse- or forward-mode AD can differentiate with respect to height texels, albedo,
+specular parameters and light positions.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import drjit as dr
+import numpy as np
+
+from .._scene.environment import reflect
+from .._base.errors import BumpfitError
+from .._scene.normals import MODELS, perturbed_normal
+from .._scene.scene import DirectionalLight, PointLight
+
+
+@dataclass
+class Hits:
+    """Primary-ray hits, one entry per sub-pixel sample (sample-major within a pixel)."""
+    d: object            # ray directions
+    hit: object          # mask
+    sp: object           # SurfacePoint at the hits
+    supersample: int
+    width: int
+    height: int
+
+
+def camera_rays(camera, T, supersample: int = 1):
+    """Origins and unit directions of ss x ss stratified samples per pixel (box filter)."""
+    W, H, ss = camera.width, camera.height, int(supersample)
+    if ss < 1:
+        raise BumpfitError("supersample must be at least 1")
+    idx = dr.arange(T.UInt, W * H * ss * ss)
+    pixel, sub = idx // (ss * ss), idx % (ss * ss)
+    px, py = T.Float(pixel % W), T.Float(pixel // W)
+    sx, sy = T.Float(sub % ss), T.Float(sub // ss)
+    x = (px + (sx + 0.5) / ss) / W * 2 - 1            # [-1, 1], left to right
+    y = (py + (sy + 0.5) / ss) / H * 2 - 1            # [-1, 1], top to bottom
+    f, r, u = camera.basis()
+    F, R, U = T.vec3(f), T.vec3(r), T.vec3(u)
+    aspect = H / W
+    if camera.orthographic:
+        s = camera.ortho_half_width
+        o = T.vec3(camera.origin) + (x * s) * R - (y * s * aspect) * U
+        return o, F + dr.zeros(T.Array3, dr.width(x))
+    t = math.tan(math.radians(camera.fov) / 2)
+    d = dr.normalize(F + (x * t) * R - (y * t * aspect) * U)
+    return T.vec3(camera.origin) + dr.zeros(T.Array3, dr.width(x)), d
+
+
+def trace(scene, T, supersample: int = 1) -> Hits:
+    """Intersect the camera rays with the surface once; the bump does not move geometry."""
+    o, d = camera_rays(scene.camera, T, supersample)
+    t, hit = scene.surface.intersect(o, d, T)
+    p = o + t * d
+    uv = scene.surface.uv_of(p, T)
+    uv = T.Array2(dr.select(hit, uv.x, 0.5), dr.select(hit, uv.y, 0.5))
+    sp = scene.surface.point(uv, T)
+    return Hits(d=d, hit=hit, sp=sp, supersample=int(supersample),
+                width=scene.camera.width, height=scene.camera.height)
+
+
+def _vec3(value, T):
+    if isinstance(value, dr.ArrayBase):
+        return value
+    return T.Array3(*(float(c) for c in np.broadcast_to(np.asarray(value, float), 3)))
+
+
+def _albedo(material, uv, T):
+    a = material.albedo
+    if isinstance(a, dr.ArrayBase):
+        return a
+    if hasattr(a, "eval_rgb"):                    # a texture-like object
+        return a.eval_rgb(uv)
+    arr = np.asarray(a, float)
+    if arr.shape == (3,):
+        return _vec3(arr, T)
+    from .._scene.height import HeightField
+    chans = [HeightField(arr[..., c], wrap_u=True, T=T).eval(uv, "bilinear")[0] for c in range(3)]
+    return T.Array3(*chans)
+
+
+def shade_normals(scene, hits, T, normal_model="tangent", scheme="bilinear", normalizer=None):
+    """Perturbed unit normals at the hits, and a mask of hits whose perturbed normal faces
+    away from the camera (n' . v <= 0 although the surface faces it): what a huge bump does.
+    Those points are still shaded (Lambert clamps n' . l), and the mask lets callers report them."""
+    if normal_model not in MODELS:
+        raise BumpfitError(f"the shader has no normal model {normal_model!r}; choose from {', '.join(MODELS)}"
+                           + (" (Mitsuba's bumpmap needs --backend mitsuba)" if normal_model == "mitsuba" else ""))
+    sp = hits.sp
+    if scene.height is None:     # no bump: the same normalisation path with d = 0
+        zero = dr.zeros(T.Float, dr.width(sp.n.x))
+        d, d_u, d_v = zero, zero, zero
+    else:
+        d, d_u, d_v = scene.height.eval(sp.uv, scheme)
+    normal, _ = perturbed_normal(normal_model, sp, d, d_u, d_v, scene.surface.orientation, normalizer)
+    return normal, hits.hit & (dr.dot(normal, -hits.d) <= 0)
+
+
+def brdf_cos(normal, l, v, albedo, ks: float, shininess: float):
+    """f(l, v) max(n . l, 0) for Lambert + normalised Blinn-Phong about the unit normal."""
+    ndl = dr.fmax(dr.dot(normal, l), 0.0)
+    value = albedo * (ndl / math.pi)
+    if isinstance(ks, dr.ArrayBase) or ks:
+        h = l + v
+        h = h * dr.rsqrt(dr.maximum(dr.squared_norm(h), 1e-20))   # l = -v gives h = 0: no NaN
+        ndh = dr.fmax(dr.dot(normal, h), 0.0)
+        spec = ks * (shininess + 8) / (8 * math.pi) * dr.power(ndh, shininess) * ndl
+        value += dr.select(dr.dot(normal, v) > 0, spec, 0.0)
+    return value
+
+
+def light_at(light, p, T):
+    """Unit direction towards the light and the irradiance it delivers (normal incidence)."""
+    if isinstance(light, PointLight):
+        to_light = _vec3(light.position, T) - p
+        dist2 = dr.maximum(dr.squared_norm(to_light), 1e-12)   # a light on the surface stays finite
+        return to_light * dr.rsqrt(dist2), _vec3(light.intensity, T) / dist2
+    if isinstance(light, DirectionalLight):
+        return dr.normalize(_vec3(light.direction, T)), _vec3(light.irradiance, T)
+    raise BumpfitError(f"unsupported light {type(light).__name__}")
+
+
+def shade(scene, hits, normal, light, T):
+    """Radiance towards the camera from one light, per sample."""
+    sp = hits.sp
+    l, E = light_at(light, sp.p, T)
+    lit = hits.hit & (dr.dot(sp.n, l) > 0)                    # the base surface's attached shadow
+    m = scene.material
+    value = brdf_cos(normal, l, -hits.d, _albedo(m, sp.uv, T), m.ks, m.shininess)
+    return dr.select(lit, value * E, 0.0)
+
+
+def environment_term(scene, hits, normal, T):
+    """Mirror reflection kr env(reflect(-v, n)) on hits and the visible background elsewhere."""
+    env = scene.environment
+    if env is None:
+        return None
+    refl = env.eval(reflect(hits.d, normal)) * scene.material.kr if scene.material.kr else 0.0
+    return dr.select(hits.hit, refl, env.eval(hits.d))
+
+
+def pixel_average(x, hits):
+    """Box-filter the sub-pixel samples down to one value per pixel."""
+    n = hits.supersample ** 2
+    if n == 1:
+        return x
+    return type(x)(*(dr.block_sum(c, n) / n for c in x))
+
+
+def render(scene, *, normal_model="tangent", scheme="bilinear", normalizer=None, supersample=1,
+           lights=None, T=None, hits=None, environment_in="every"):
+    """Render one image per light: a list of Dr.Jit Array3 (pixel-major, row 0 at the top).
+
+    With ``lights`` None the scene's lights are used; with no lights at all the environment
+    alone is rendered (one image). ``environment_in``: "every" image carries the environment
+    term (each is a photograph under one light), or only the "first" (so that the images sum
+    to the scene lit by all its lights at once).
+    """
+    from .._base.backend import array_namespace
+    T = T or array_namespace()
+    hits = hits or trace(scene, T, supersample)
+    normal, _ = shade_normals(scene, hits, T, normal_model, scheme, normalizer)
+    env = environment_term(scene, hits, normal, T)
+    lights = scene.lights if lights is None else lights
+    images = []
+    for k, light in enumerate(lights or [None]):
+        radiance = shade(scene, hits, normal, light, T) if light is not None else dr.zeros(T.Array3, dr.width(normal.x))
+        if env is not None and (k == 0 or environment_in == "every"):
+            radiance = radiance + env
+        images.append(pixel_average(radiance, hits))
+    return images
+
+
+def to_numpy(image, camera) -> np.ndarray:
+    """(H, W, 3) float32 numpy image from a rendered Array3."""
+    return np.stack([np.array(c, dtype=np.float32) for c in image], -1).reshape(camera.height, camera.width, 3)

@@ -1,0 +1,394 @@
+"""``bumpfit bench``: the speed-accuracy trade, measured in one process and one sitting so
+that ratios are fair. Every clock read follows ``dr.sync_thread()``; first calls (JIT compile)
+are reported apart from the median of at least five steady-state repeats."""
+
+from __future__ import annotations
+
+import math
+import platform
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import drjit as dr
+import numpy as np
+
+from .._fit.config import FitConfig
+from .._fit.driver import fit
+from .._render.mitsuba_plugin import render_mitsuba
+from .._render.shader import render, to_numpy
+from .._scene.geometry import Sphere
+from .._scene.height import HeightField, orange_peel
+from .._scene.scene import Camera, Material, Scene, rotating_light
+
+REPEATS = 5
+
+
+def timed(fn, repeats=REPEATS):
+    """(first-call seconds, median seconds, result of the last call)."""
+    t0 = time.perf_counter()
+    out = fn()
+    dr.sync_thread()
+    first = time.perf_counter() - t0
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        dr.sync_thread()
+        times.append(time.perf_counter() - t0)
+    return first, float(np.median(times)), out
+
+
+def _sphere_problem(T, texels=(64, 128), image=128, lights=8, seed=0, scale=0.01):
+    D = orange_peel(*texels, seed=seed)
+    ls = [rotating_light(360.0 * k / lights, elevation_deg=20) for k in range(lights)]
+    scene = Scene(surface=Sphere(), height=HeightField(D, scale=scale, T=T),
+                     material=Material(albedo=(0.8, 0.8, 0.8)), lights=ls,
+                     camera=Camera(width=image, height=image))
+    return scene, ls, D * scale
+
+
+def _rmse(a, b):
+    return float(np.sqrt(np.mean((np.asarray(a, np.float64) - np.asarray(b, np.float64)) ** 2)))
+
+
+# --- 1. forward rendering ------------------------------------------------------------------------
+
+def forward(T, quick):
+    import mitsuba as mi
+    from .._render.mitsuba_plugin import scene_dict
+    scene, lights, _ = _sphere_problem(T, image=64 if quick else 128)
+    scene = replace(scene, lights=lights[:1], material=Material(albedo=(0.8, 0.5, 0.2), ks=0.3, shininess=40))
+    ref = render_mitsuba(scene, spp=256 if quick else 2048, seed=99)[0]
+    rows = []
+    for ss in ((1, 2, 4) if quick else (1, 2, 3, 4, 6, 8)):
+        first, med, img = timed(lambda: render(scene, supersample=ss, T=T)[0])
+        rows.append({"method": "shader", "samples_per_pixel": ss * ss, "first_call_s": first, "median_s": med,
+                     "rmse": _rmse(to_numpy(img, scene.camera), ref)})
+    for name, model in (("mitsuba plugin (tangent)", "tangent"), ("mitsuba bumpmap", "mitsuba")):
+        ms = mi.load_dict(scene_dict(scene, model, "bilinear", "direct"))
+        for spp in ((1, 4, 16, 64) if quick else (1, 4, 16, 64, 256)):
+            first, med, img = timed(lambda: mi.render(ms, spp=spp, seed=1))
+            rows.append({"method": name, "samples_per_pixel": spp, "first_call_s": first, "median_s": med,
+                         "rmse": _rmse(np.array(img)[..., :3], ref)})
+    return rows, float(np.sqrt(np.mean(ref.astype(np.float64) ** 2)))
+
+
+# --- 3. fitting -----------------------------------------------------------------------------------
+
+def fitting(T, quick):
+    from .baselines import mitsuba_recipe, photometric_stereo_sphere
+    from .._fit.metrics import height_metrics
+    from .._fit.observe import observed_mask
+    from .._render.shader import trace
+    scene, lights, truth = _sphere_problem(T)
+    flat = replace(scene, height=None)
+    targets = render_mitsuba(scene, spp=64 if quick else 256, seed=7)
+    mask, _ = observed_mask(trace(scene, T, 1), lights, truth.shape, True, None, T)
+    n_it = 150 if quick else 1500
+    methods = [("bumpfit adam, pyramid 5 (default)", dict(optimizer="adam", levels=5, supersample=4)),
+               ("bumpfit lbfgs, pyramid 5", dict(optimizer="lbfgs", levels=5, supersample=4))]
+    if not quick:
+        methods += [("bumpfit ncg, pyramid 5", dict(optimizer="ncg", levels=5, supersample=4)),
+                    ("bumpfit adam, texels, coarse-to-fine", dict(optimizer="adam", levels=1, supersample=4,
+                                                                  schedule=((16, 32), (32, 64), (64, 128)))),
+                    ("bumpfit adam, pyramid 5, 1 spp", dict(optimizer="adam", levels=5, supersample=1))]
+    curves, summary = {}, {}
+    for name, kw in methods:
+        cfg = FitConfig(iterations=n_it if kw["optimizer"] == "adam" else n_it // 2,
+                           schedule=kw.pop("schedule", (truth.shape,)), **kw)
+        r = fit(flat, lights, targets, 0.01, cfg, truth=truth, T=T, progress=False)
+        curves[name] = [(row["seconds"], row["height_rel_rmse"]) for row in r.log if row.get("height_rel_rmse") is not None]
+        summary[name] = {k: r.metrics[k] for k in ("height_rel_rmse", "normal_mae_deg", "seconds", "iterations")}
+    if not quick:
+        cfg = FitConfig(iterations=100, schedule=(truth.shape,), backend="mitsuba", spp=4)
+        r = fit(flat, lights, targets, 0.01, cfg, truth=truth, T=T, progress=False)
+        name = "bumpfit adam, mitsuba backend, 4 spp"
+        curves[name] = [(row["seconds"], row["height_rel_rmse"]) for row in r.log if row.get("height_rel_rmse") is not None]
+        summary[name] = {k: r.metrics[k] for k in ("height_rel_rmse", "normal_mae_deg", "seconds", "iterations")}
+    h, log = mitsuba_recipe(flat, lights, targets, truth.shape, 0.01, iterations=40 if quick else 200, T=T,
+                            on_iteration=lambda it, s, hw: height_metrics(hw, truth, mask) if (it + 1) % 10 == 0 else None)
+    name = "peer: Mitsuba recipe (bumpmap, direct 4 spp, Adam)"
+    curves[name] = [(row["seconds"], row["height_rel_rmse"]) for row in log if "height_rel_rmse" in row]
+    summary[name] = dict(height_metrics(h, truth, mask), seconds=log[-1]["seconds"], iterations=len(log))
+    t0 = time.perf_counter()
+    z, _, good = photometric_stereo_sphere(flat, lights, targets, truth.shape, T)
+    ps_s = time.perf_counter() - t0
+    name = "peer: photometric stereo (Woodham + Frankot-Chellappa)"
+    m = height_metrics(z, truth, mask & good)
+    curves[name] = [(ps_s, m["height_rel_rmse"])]
+    summary[name] = dict(m, seconds=ps_s, iterations=1)
+    return curves, summary, float(mask.mean())
+
+
+def ratios(curves, summary):
+    """bumpfit's default against the recipe at equal wall time and to equal error."""
+    ours, rec = curves["bumpfit adam, pyramid 5 (default)"], curves["peer: Mitsuba recipe (bumpmap, direct 4 spp, Adam)"]
+    t_rec, e_rec = rec[-1]
+    at_t = [e for t, e in ours if t <= t_rec]
+    ours_at_equal_time = at_t[-1] if at_t else ours[0][1]
+    rec_best = min(e for _, e in rec)
+    ours_to_rec_best = next((t for t, e in ours if e <= rec_best), None)
+    rec_to_ours_final = next((t for t, e in rec if e <= ours[-1][1]), None)
+    return {"height_error_ratio_at_equal_time": ours_at_equal_time / e_rec,
+            "recipe_seconds": t_rec, "recipe_final_error": e_rec, "bumpfit_error_at_that_time": ours_at_equal_time,
+            "time_ratio_to_reach_recipe_best_error": (ours_to_rec_best / t_rec) if ours_to_rec_best else None,
+            "recipe_reaches_bumpfit_final_error": rec_to_ours_final is not None,
+            "bumpfit_final_error": ours[-1][1], "bumpfit_seconds": ours[-1][0]}
+
+
+# --- 4. scaling -----------------------------------------------------------------------------------
+
+def iteration_cost(T, image, lights, texels, memory=False):
+    """(first, median) seconds of one fit iteration (all lights rendered + backward); with
+    ``memory`` also Dr.Jit's peak allocation (MB) from building the problem to the last repeat."""
+    from .._fit.shader_problem import ShaderProblem
+    backend = dr.JitBackend.CUDA if _variant().startswith("cuda") else dr.JitBackend.LLVM
+    if memory:
+        dr.sync_thread()
+        dr.flush_malloc_cache()
+        dr.detail.malloc_clear_statistics()
+    scene, ls, _ = _sphere_problem(T, texels=texels, image=image, lights=lights)
+    targets = [np.zeros((image, image, 3), np.float32)] * lights
+    cfg = FitConfig(schedule=(texels,), supersample=1)
+    problem = ShaderProblem(replace(scene, height=None), ls, targets, 0.01, cfg, T)
+    x = T.Float(np.zeros(texels[0] * texels[1], np.float32))
+
+    def step():
+        v = T.Float(x)
+        dr.enable_grad(v)
+        loss = problem.loss(v, texels)
+        dr.backward(loss)
+        g = dr.grad(v)
+        dr.eval(g)
+        return g
+    first, med, _ = timed(step)
+    if memory:
+        return first, med, dr.detail.malloc_watermark(backend) / 2 ** 20
+    return first, med
+
+
+def _variant():
+    from .._base.backend import variant
+    return variant()
+
+
+def scaling(T, quick):
+    sweeps = {"pixels": [((s, 8, (64, 128)), s * s) for s in ((64, 128, 256) if quick else (64, 128, 256, 512))],
+              "lights": [((128, k, (64, 128)), k) for k in ((1, 4, 16) if quick else (1, 2, 4, 8, 16, 32))],
+              "texels": [((128, 8, (h, 2 * h)), 2 * h * h) for h in ((16, 64, 256) if quick else (16, 32, 64, 128, 256))]}
+    rows, exps = [], {}
+    for axis, configs in sweeps.items():
+        xs, ts = [], []
+        for (image, lights, texels), x in configs:
+            first, med, mem = iteration_cost(T, image, lights, texels, memory=True)
+            rows.append({"axis": axis, "x": x, "image": image, "lights": lights, "texels": f"{texels[0]}x{texels[1]}",
+                         "first_call_s": first, "median_s": med, "peak_drjit_mb": mem})
+            xs.append(x)
+            ts.append(med)
+        exps[axis] = float(np.polyfit(np.log(xs[1:]), np.log(ts[1:]), 1)[0]) if len(xs) > 2 else None
+    return rows, exps
+
+
+# --- 5. the machine's ceiling ---------------------------------------------------------------------
+
+# Operations per pixel-light evaluation of the shader's fit objective, counted by hand from the
+# code (adds, multiplies, fmas as 2, divisions/rsqrt/pow as 1 each; gathers not counted):
+# per pixel, shared by the lights: bilinear height + derivatives (4 gathers, ~20), tangent normal
+# (2 cross products 18, combination 12), overflow-safe normalise (~14), albedo (3);
+# per light: light vector, distance, rsqrt and irradiance (~16), attached-shadow test (6),
+# n . l and Lambert (8), residual and square (9).
+FLOPS_PER_PIXEL = 67
+FLOPS_PER_PIXEL_LIGHT = 39
+
+
+def ceiling(T, quick):
+    n, chain = (1 << 20), (64 if quick else 256)
+    rng = np.random.default_rng(0)
+    x0 = T.Float(rng.uniform(0.0, 0.5, n).astype(np.float32))
+    c = T.Float(rng.uniform(0.1, 0.2, n).astype(np.float32))
+    dr.make_opaque(x0, c)
+
+    def fma_chain():
+        # y <- y * y + c: each step depends on the last and, unlike y * 0.999 + 0.001 with
+        # literal constants, cannot be folded by fast-math reassociation
+        y = T.Float(x0)
+        for _ in range(chain):
+            y = dr.fma(y, y, c)
+        dr.eval(y)
+        return y
+    first, med, _ = timed(fma_chain)
+    return {"fma_gflops": 2 * chain * n / med / 1e9, "first_call_s": first, "median_s": med, "elements": n,
+            "chain": chain}
+
+
+def shader_throughput(T, peak_gflops, quick):
+    image, lights = (128, 8) if quick else (256, 8)
+    first_f, med_f, _ = timed(lambda: _forward_only(T, image, lights))
+    first_b, med_b = iteration_cost(T, image, lights, (64, 128))
+    evals = image * image * lights
+    flops = image * image * FLOPS_PER_PIXEL + evals * FLOPS_PER_PIXEL_LIGHT
+    return {"pixel_light_evals_per_s_forward": evals / med_f, "pixel_light_evals_per_s_forward_backward": evals / med_b,
+            "forward_gflops": flops / med_f / 1e9, "fraction_of_fma_peak_forward": flops / med_f / 1e9 / peak_gflops,
+            "first_call_forward_s": first_f, "first_call_backward_s": first_b, "image": image, "lights": lights,
+            "flops_per_pixel": FLOPS_PER_PIXEL, "flops_per_pixel_light": FLOPS_PER_PIXEL_LIGHT}
+
+
+def _forward_only(T, image, lights):
+    from .._fit.shader_problem import ShaderProblem
+    key = (image, lights)
+    if key not in _forward_only.cache:
+        scene, ls, _ = _sphere_problem(T, image=image, lights=lights)
+        targets = [np.zeros((image, image, 3), np.float32)] * lights
+        _forward_only.cache[key] = ShaderProblem(replace(scene, height=None), ls, targets, 0.01,
+                                                 FitConfig(schedule=((64, 128),)), T)
+    problem = _forward_only.cache[key]
+    loss = problem.loss(T.Float(np.zeros(64 * 128, np.float32)), (64, 128))
+    dr.eval(loss)
+    return loss
+
+
+_forward_only.cache = {}
+
+
+# --- the report -------------------------------------------------------------------------------
+
+def _plots(out, fwd_rows, curves, scale_rows, exps):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from .._base.files import atomic_path
+
+    def save(fig, name):
+        with atomic_path(out / name, suffix=".png") as tmp:
+            fig.savefig(tmp, dpi=90, format="png")
+        plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(7, 5), constrained_layout=True)
+    for method in sorted({r["method"] for r in fwd_rows}):
+        rows = [r for r in fwd_rows if r["method"] == method]
+        ax.loglog([r["median_s"] for r in rows], [r["rmse"] for r in rows], "-o", label=method)
+        for r in rows:
+            ax.annotate(str(r["samples_per_pixel"]), (r["median_s"], r["rmse"]), fontsize=7)
+    ax.set_xlabel("seconds per image (median, compile excluded)")
+    ax.set_ylabel("RMSE against a converged Mitsuba reference")
+    ax.set_title("forward rendering: time against error (labels: samples per pixel)")
+    ax.legend(fontsize=8)
+    save(fig, "forward_pareto.png")
+
+    fig, ax = plt.subplots(figsize=(11, 5), constrained_layout=True)
+    for name, pts in curves.items():
+        t, e = zip(*pts)
+        ax.loglog(t, e, "o" if len(pts) == 1 else "-", label=name, ms=6)
+    ax.set_xlabel("wall time (s)")
+    ax.set_ylabel("height RMSE / true spread (observed texels)")
+    ax.set_title("fitting: error against time, Mitsuba-rendered targets")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    save(fig, "pareto.png")
+
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4), constrained_layout=True)
+    for ax, axis, label in zip(axes, ("pixels", "lights", "texels"), ("image pixels", "lights", "height-map texels")):
+        rows = [r for r in scale_rows if r["axis"] == axis]
+        ax.loglog([r["x"] for r in rows], [r["median_s"] for r in rows], "-o", label="seconds per iteration")
+        ax.set_xlabel(label)
+        ax.set_ylabel("seconds per iteration (median)")
+        ax.set_title(f"{label}: exponent {exps[axis]:.2f}" if exps.get(axis) is not None else label)
+        ax2 = ax.twinx()
+        ax2.semilogx([r["x"] for r in rows], [r["peak_drjit_mb"] for r in rows], "C1.--")
+        ax2.set_ylabel("Dr.Jit peak allocation (MB)", color="C1")
+    save(fig, "scaling.png")
+
+
+def _markdown(res):
+    r, c, th = res["ratios"], res["ceiling"], res["throughput"]
+    lines = [f"Measured {res['date']} on {res['machine']} (`bumpfit bench{' --quick' if res['quick'] else ''}`, one process).", "",
+             "| comparison (same run) | result |", "|---|---|",
+             f"| bumpfit default fit vs Mitsuba's recipe, at the recipe's wall time ({r['recipe_seconds']:.1f} s) | height error ratio {r['height_error_ratio_at_equal_time']:.3f} ({r['bumpfit_error_at_that_time']:.4f} vs {r['recipe_final_error']:.4f}) |",
+             "| time for bumpfit to reach the recipe's best error | "
+             + (f"{r['time_ratio_to_reach_recipe_best_error']:.3f} x the recipe's time |" if r["time_ratio_to_reach_recipe_best_error"] else "n/a |"),
+             f"| the recipe reaching bumpfit's final error ({r['bumpfit_final_error']:.4f}) | {'yes' if r['recipe_reaches_bumpfit_final_error'] else 'never (it plateaus)'} |",
+             f"| shader vs Mitsuba at equal image error | {res['forward_equal_error']} |",
+             f"| shader throughput vs the measured FMA ceiling ({c['fma_gflops']:.1f} GFLOP/s) | {100 * th['fraction_of_fma_peak_forward']:.1f}% forward ({th['pixel_light_evals_per_s_forward'] / 1e6:.1f} M pixel-light evaluations/s; {th['pixel_light_evals_per_s_forward_backward'] / 1e6:.1f} M/s forward+backward) |",
+             "", "| method | height RMSE / spread | normal MAE (deg) | seconds | iterations |", "|---|---|---|---|---|"]
+    for name, s in res["fit_summary"].items():
+        nm = s.get("normal_mae_deg")
+        lines.append(f"| {name} | {s['height_rel_rmse']:.4f} | {nm:.3f} |" if nm is not None else f"| {name} | {s['height_rel_rmse']:.4f} | - |")
+        lines[-1] += f" {s['seconds']:.1f} | {s['iterations']} |"
+    lines += ["", "| per-point cost (ns, median, compile excluded) | |", "|---|---|"]
+    lines += [f"| {r['what']} | {r['ns_per_normal']:.2f} |" for r in res["normal_models"]]
+    lines += ["", "Derivative schemes, mean normal error against the analytic derivative (deg; sine of k waves on a "
+              "64 x 128 grid, amplitude 0.01): " + "; ".join(f"{r['scheme']} k={r['frequency']}: {r['mean_deg']:.3g}"
+                                                           for r in res["scheme_errors"]) + "."]
+    lines += ["", "Scaling exponents (time per iteration ~ x^e): " + ", ".join(f"{k} {v:.2f}" for k, v in res["scaling_exponents"].items() if v is not None) + "."]
+    return "\n".join(lines) + "\n"
+
+
+def _equal_error(fwd_rows):
+    """Time ratio shader : Mitsuba plugin at the shader's best error (interpolated on Mitsuba's curve)."""
+    sh = [r for r in fwd_rows if r["method"] == "shader"]
+    mi_rows = sorted([r for r in fwd_rows if r["method"].startswith("mitsuba plugin")], key=lambda r: r["median_s"])
+    best = min(sh, key=lambda r: r["rmse"])
+    for a, b in zip(mi_rows, mi_rows[1:]):
+        if a["rmse"] >= best["rmse"] >= b["rmse"]:
+            t = (math.log(best["rmse"]) - math.log(a["rmse"])) / (math.log(b["rmse"]) - math.log(a["rmse"]))
+            t_mi = math.exp(math.log(a["median_s"]) + t * (math.log(b["median_s"]) - math.log(a["median_s"])))
+            return (f"shader {best['samples_per_pixel']} spp reaches RMSE {best['rmse']:.2e} in {best['median_s'] * 1e3:.1f} ms; "
+                    f"Mitsuba needs ~{t_mi * 1e3:.0f} ms: time ratio {best['median_s'] / t_mi:.3f}")
+    m = min(mi_rows, key=lambda r: r["rmse"])
+    if m["rmse"] > best["rmse"]:
+        return (f"Mitsuba never reaches the shader's RMSE {best['rmse']:.2e} within {m['samples_per_pixel']} spp "
+                f"(best {m['rmse']:.2e} in {m['median_s'] * 1e3:.0f} ms vs the shader's {best['median_s'] * 1e3:.1f} ms)")
+    return "Mitsuba's curve does not bracket the shader's error"
+
+
+def _machine():
+    import os
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    from .._base.backend import variant
+    return f"{model}, {os.cpu_count()} cores, Dr.Jit {dr.__version__} {variant()}"
+
+
+def run_bench(out, quick=False, progress=True):
+    from tqdm.auto import tqdm
+    from .._base.backend import array_namespace
+    from .._base.files import write_json
+    from .._base.files import write_csv
+    from .validate import time_models
+    T = array_namespace()
+    out = Path(out)
+    res = {"date": time.strftime("%Y-%m-%d"), "quick": quick, "machine": _machine()}
+    steps = tqdm(total=5, desc="bench", disable=not progress)
+    fwd_rows, ref_rms = forward(T, quick)
+    res["forward"], res["forward_reference_rms"] = fwd_rows, ref_rms
+    res["forward_equal_error"] = _equal_error(fwd_rows)
+    steps.update()
+    res["normal_models"] = time_models(T, n=200_000 if quick else 2_000_000)
+    from .validate import sweep_schemes
+    res["scheme_errors"] = sweep_schemes(array_namespace(True), 0.01, frequencies=(4, 16) if quick else (2, 8, 32))
+    steps.update()
+    curves, summary, observed = fitting(T, quick)
+    res["fit_curves"], res["fit_summary"], res["observed_fraction"] = curves, summary, observed
+    res["ratios"] = ratios(curves, summary)
+    steps.update()
+    scale_rows, exps = scaling(T, quick)
+    res["scaling"], res["scaling_exponents"] = scale_rows, exps
+    steps.update()
+    res["ceiling"] = ceiling(T, quick)
+    res["throughput"] = shader_throughput(T, res["ceiling"]["fma_gflops"], quick)
+    steps.update()
+    steps.close()
+    write_json(out / "bench.json", res)
+    write_csv(out / "forward.csv", fwd_rows)
+    write_csv(out / "normal_models.csv", res["normal_models"])
+    write_csv(out / "scaling.csv", scale_rows)
+    write_csv(out / "fit.csv", [dict(method=k, **v) for k, v in summary.items()])
+    _plots(out, fwd_rows, curves, scale_rows, exps)
+    (out / "bench.md").write_text(_markdown(res))
+    return res
