@@ -80,6 +80,11 @@ def run_fit(targets, cfg, out, resume, progress=True):
 
 
 def cmd_fit(args):
+    if (args.targets is None) == (args.capture is None):
+        raise BumpfitError("fit needs exactly one of --targets DIR (rendered targets) or --capture DIR (a DiLiGenT capture)")
+    if args.capture is not None:
+        from ._fit.capture import cmd_fit_capture
+        return cmd_fit_capture(args)
     from ._base.backend import init
     from ._base.outdir import prepare_out_dir
     from ._fit.targets import load_targets
@@ -143,7 +148,9 @@ def add_commands(sub, add_device_options, positive_int, finite_float):
     f = sub.add_parser("fit", help="recover a height map from a targets folder",
                        description="Fit d(u, v) to target images (a folder with manifest.json, as "
                                    "`bumpfit render SCENE --lights N --out DIR` writes).")
-    f.add_argument("--targets", required=True, help="targets folder (images + manifest.json)")
+    f.add_argument("--targets", default=None, help="targets folder (images + manifest.json)")
+    from ._fit.capture import add_capture_options
+    add_capture_options(f)
     f.add_argument("--out", required=True, help="output folder (must not exist, unless --force or --resume)")
     f.add_argument("--scene", default=None, help="a scene XML whose surface, material, camera and environment replace "
                                                  "the manifest's (the lights stay the targets')")

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import drjit as dr
 import numpy as np
 
+from .._base.errors import BumpfitError
 from .checkpoint import _adam_states, _restore_adam, _save_checkpoint, load_checkpoint
 from .config import FitConfig
 from .metrics import height_metrics, normal_mae_deg, texel_normals
@@ -35,11 +36,12 @@ class FitResult:
 
 
 def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=None, progress=True,
-        checkpoint=None, resume=False):
+        checkpoint=None, resume=False, pixel_mask=None):
     """Recover the height map. ``truth`` (world units, any resolution) enables error metrics.
 
     checkpoint: a path written every ``cfg.checkpoint_every`` iterations and on Ctrl-C;
-    resume: continue from it (same options required).
+    resume: continue from it (same options required). pixel_mask: (H, W) bool of the pixels that
+    may enter the loss (default: every pixel wholly on the surface or wholly off it).
     """
     from tqdm.auto import tqdm
     from .._base.backend import array_namespace
@@ -47,9 +49,11 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
     T = T or array_namespace()
     if cfg.backend == "mitsuba":
         from .mitsuba_problem import MitsubaProblem
+        if pixel_mask is not None:
+            raise BumpfitError("a pixel mask is implemented for the shader backend only")
         problem = MitsubaProblem(scene, lights, targets, height_scale, cfg, T)
     else:
-        problem = ShaderProblem(scene, lights, targets, height_scale, cfg, T)
+        problem = ShaderProblem(scene, lights, targets, height_scale, cfg, T, pixel_mask=pixel_mask)
     wrap_u = scene.surface.wrap_u
     stage_iters = cfg.stage_iterations()
     state = {"stage": 0, "it": 0, "values": None, "adam": None, "height": None, "log": [], "elapsed": 0.0}

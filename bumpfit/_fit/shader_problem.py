@@ -16,7 +16,7 @@ from .objective import Objective, _residual_loss
 class ShaderProblem(Objective):
     """Loss and gradient of the shader's images against the targets, for one resolution."""
 
-    def __init__(self, scene, lights, targets, height_scale, cfg: FitConfig, T):
+    def __init__(self, scene, lights, targets, height_scale, cfg: FitConfig, T, pixel_mask=None):
         self.scene, self.lights, self.cfg, self.T = scene, lights, cfg, T
         self.height_scale = float(height_scale)
         self.hits = trace(scene, T, cfg.supersample)
@@ -36,6 +36,8 @@ class ShaderProblem(Objective):
             pad = np.pad(cov, 1, mode="edge")
             nb = np.stack([pad[1:-1, :-2], pad[1:-1, 2:], pad[:-2, 1:-1], pad[2:, 1:-1], cov])
             whole = T.Bool((nb.min(0) == nb.max(0)).ravel())
+        if pixel_mask is not None:      # (H, W) bool: pixels the caller trusts (a capture's mask)
+            whole &= T.Bool(np.asarray(pixel_mask, bool).ravel())
         self.weight = T.Float(dr.select(whole, 1.0, 0.0))
         self.n_values = max(float(dr.sum(self.weight)[0]), 1.0) * len(targets) * 3
 
