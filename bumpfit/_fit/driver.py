@@ -20,6 +20,7 @@ import numpy as np
 from .._base.errors import BumpfitError
 from .checkpoint import _adam_states, _restore_adam, _save_checkpoint, load_checkpoint
 from .config import FitConfig
+from .objective import gradient_function
 from .metrics import height_metrics, normal_mae_deg, texel_normals
 from .observe import observed_mask
 from .params import MaterialParam, Pyramid, resample
@@ -98,15 +99,16 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                 if checkpoint:
                     _save_checkpoint(checkpoint, cfg, s, it, vals, adam, log, time.perf_counter() - t_start)
 
-            def objective(v):
+            def objective(v, context):
+                problem, param, mparam = context
                 material = mparam.material(v["m"]) if "m" in v else None
                 return problem.loss(param.compose(v["x"]), shape, material)
+            grads = partial_context(gradient_function(objective, freeze=problem.freezable), (problem, param, mparam))
             if cfg.optimizer == "adam":
-                variables = _run_adam(objective, param, cfg, variables, start_it, stage_iters[s],
+                variables = _run_adam(grads, param, cfg, variables, start_it, stage_iters[s],
                                       state["adam"] if resuming else None, record, save, T)
             else:
-                variables = {"x": _run_optimistix(lambda x: objective({"x": x}), param, cfg, variables["x"],
-                                                  stage_iters[s], record, T)}
+                variables = {"x": _run_optimistix(grads, param, cfg, variables["x"], stage_iters[s], record, T)}
             coeffs = variables["x"]
             mvalues = variables.get("m", mvalues)
             height = np.array(param.compose(T.Float(coeffs.astype(np.float32))), dtype=np.float64).reshape(shape)
@@ -135,8 +137,13 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
     return FitResult(height=world, observed=mask, log=log, metrics=metrics, renders=renders)
 
 
-def _run_adam(objective, param, cfg, variables, start_it, n_iters, adam, record, save, T):
-    """Adam over named variables ('x': height coefficients, 'm': material unknowns)."""
+def partial_context(grads, context):
+    return lambda variables: grads(variables, context)
+
+
+def _run_adam(grads, param, cfg, variables, start_it, n_iters, adam, record, save, T):
+    """Adam over named variables ('x': height coefficients, 'm': material unknowns); ``grads``
+    is a :func:`gradient_function`."""
     from drjit.opt import Adam
     opt = Adam(lr=cfg.lr)
     for key, value in variables.items():
@@ -149,8 +156,11 @@ def _run_adam(objective, param, cfg, variables, start_it, n_iters, adam, record,
         while it < n_iters:
             # optionally decay the step to 1/10 over the stage: late steps polish
             opt.set_learning_rate(cfg.lr * 0.1 ** (it / max(n_iters - 1, 1)) if cfg.lr_decay else cfg.lr)
-            loss = objective({k: opt[k] for k in variables})
-            dr.backward(loss)
+            values = {k: dr.detach(opt[k]) for k in variables}
+            dr.make_opaque(values)          # evaluated, so a frozen loss sees the same layout every time
+            loss, g = grads(values)
+            for k in variables:
+                dr.set_grad(opt[k], g[k])
             opt.step()
             dr.eval(*[opt[k] for k in variables])
             it += 1
@@ -164,19 +174,17 @@ def _run_adam(objective, param, cfg, variables, start_it, n_iters, adam, record,
     return snapshot()
 
 
-def _run_optimistix(objective, param, cfg, coeffs, n_iters, record, T):
+def _run_optimistix(grads, param, cfg, coeffs, n_iters, record, T):
     from .jax_bridge import minimise
     evals = {"n": 0}
 
     def value_and_grad(x):
         x = T.Float(np.asarray(x, np.float32))
-        dr.enable_grad(x)
-        loss = objective(x)
-        dr.backward(loss)
+        loss, g = grads({"x": x})
         value = float(loss[0])
         if evals["n"] < n_iters:          # an iteration = one loss-and-gradient evaluation
-            record(evals["n"], value, lambda: np.array(param.compose(dr.detach(x)), dtype=np.float64))
+            record(evals["n"], value, lambda: np.array(param.compose(x), dtype=np.float64))
         evals["n"] += 1
-        return value, np.array(dr.grad(x), dtype=np.float64)
+        return value, np.array(g["x"], dtype=np.float64)
     x, _ = minimise(value_and_grad, coeffs, cfg.optimizer, max_steps=n_iters)
     return x

@@ -18,12 +18,35 @@ def _residual_loss(r, kind, delta):
 
 
 class Objective:
-    """What the optimisers need from a problem: ``loss(values, shape)`` (a Dr.Jit scalar) and,
-    for the JAX bridge, the value and gradient at numpy values."""
+    """What the optimisers need from a problem: ``loss(values, shape, material)`` as a Dr.Jit
+    scalar. ``freezable`` says whether an evaluation may be recorded once and replayed
+    (``dr.freeze``): true for pure Dr.Jit problems, false where a renderer outside the trace
+    (Mitsuba's) takes part."""
+
+    freezable = False
 
     def value_and_grad(self, values_np, shape):
+        """(loss, gradient) as a float and a numpy array at numpy height values (for the JAX
+        bridge and tests): one unfrozen evaluation."""
         values = self.T.Float(np.asarray(values_np, np.float32).ravel())
-        dr.enable_grad(values)
-        loss = self.loss(values, shape)
+        loss, grads = gradient_function(lambda v, problem: problem.loss(v["x"], shape), freeze=False)({"x": values}, self)
+        return float(loss[0]), np.array(grads["x"], dtype=np.float64)
+
+
+def gradient_function(objective, freeze: bool):
+    """f(variables, context) -> (loss, dict name -> gradient) for ``objective(variables,
+    context)``; variables is a dict name -> Float, everything a Dr.Jit array.
+
+    Frozen, the first call traces the loss and its backward pass and records the kernels; later
+    calls replay the recording on new values, with none of Python's tracing cost (which grows
+    with the unrolled sub-samples and lights). Every array the loss reads must reach it through
+    ``context``, a tree of dataclasses, lists, dicts and classes that declare ``DRJIT_STRUCT``
+    (problems, parametrisations, environments): arrays hidden elsewhere are refused by
+    ``dr.freeze``. A new structure (names, sizes) records anew."""
+    def value_and_grads(variables, context):
+        for v in variables.values():
+            dr.enable_grad(v)
+        loss = objective(variables, context)
         dr.backward(loss)
-        return float(loss[0]), np.array(dr.grad(values), dtype=np.float64)
+        return dr.detach(loss), {k: dr.grad(v) for k, v in variables.items()}
+    return dr.freeze(value_and_grads) if freeze else value_and_grads

@@ -31,6 +31,8 @@ class Pyramid:
     composed height: its mean over observed texels is zero.
     """
 
+    DRJIT_STRUCT = {"uv": object, "mask": object}     # what a frozen loss reads (see objective)
+
     def __init__(self, shape, levels, wrap_u, mask, T):
         H, W = shape
         self.shape, self.wrap_u, self.T = tuple(shape), wrap_u, T
@@ -44,6 +46,7 @@ class Pyramid:
         v, u = np.meshgrid((np.arange(H) + 0.5) / H, (np.arange(W) + 0.5) / W, indexing="ij")
         self.uv = T.Array2(T.Float(u.ravel()), T.Float(v.ravel()))
         self.mask = T.Float(mask.ravel().astype(np.float32))
+        dr.make_opaque(self.uv, self.mask)      # evaluated: a frozen loss may capture them
         self.count = max(float(mask.sum()), 1.0)
 
     @property

@@ -32,6 +32,8 @@ def latlong_uv_np(d: np.ndarray):
 class LatLongEnvironment:
     """An (H, W, 3) radiance map in lat-long form."""
 
+    DRJIT_STRUCT = {"data": object}     # traversable, so a frozen loss may read it
+
     def __init__(self, data: np.ndarray, T=None):
         from .._base.backend import array_namespace
         data = np.asarray(data, dtype=np.float32)
@@ -82,6 +84,8 @@ class LatLongEnvironment:
 
 class CubeMapEnvironment:
     """Six (R, R, 3) faces, +x -x +y -y +z -z (OpenGL convention), bilinear within a face."""
+
+    DRJIT_STRUCT = {"data": object}
 
     def __init__(self, faces: np.ndarray, T=None):
         from .._base.backend import array_namespace
