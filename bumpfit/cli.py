@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from ._base.errors import BumpfitError
@@ -47,6 +48,25 @@ def _check_output(path: Path, force: bool):
         raise BumpfitError(f"the output folder {path.parent} does not exist")
 
 
+def _scene_from_args(args):
+    """The scene file with the command line's overrides (resolution, environment)."""
+    from ._scene.ops import with_resolution
+    from ._scene.scene_xml import load_scene
+    scene, settings = load_scene(args.scene)
+    if args.res:
+        scene = with_resolution(scene, *args.res)
+    if args.env_scale is not None and not (math.isfinite(args.env_scale) and args.env_scale > 0):
+        raise BumpfitError(f"--env-scale must be a positive, finite number, got {args.env_scale}")
+    if args.envmap:
+        from ._scene.environment import load_environment
+        scene = replace(scene, environment=load_environment(args.envmap, scale=args.env_scale or 1.0))
+    elif args.env_scale is not None:
+        if scene.environment is None:
+            raise BumpfitError("--env-scale needs an environment (the scene has none; pass --envmap FILE)")
+        scene = replace(scene, environment=scene.environment.with_frame(scale=args.env_scale))
+    return scene, settings
+
+
 def cmd_render(args):
     if args.lights:
         return cmd_render_targets(args)
@@ -59,12 +79,9 @@ def cmd_render(args):
         _check_output(p, args.force)
     init(args.device, args.threads)
     from ._base.files import write_exr, write_png
-    from ._scene.ops import check_finite, rotate_lights, with_resolution
+    from ._scene.ops import check_finite, rotate_lights
     from ._render.backends import render_scene
-    from ._scene.scene_xml import load_scene
-    scene, settings = load_scene(args.scene)
-    if args.res:
-        scene = with_resolution(scene, *args.res)
+    scene, settings = _scene_from_args(args)
     if args.light_angle is not None:
         scene = rotate_lights(scene, args.light_angle)
     model = args.normal_model or settings["normal_model"]
@@ -95,14 +112,10 @@ def cmd_render_targets(args):
     from ._base.outdir import prepare_out_dir
     out = prepare_out_dir(args.out, args.force, resume=False)
     init(args.device, args.threads)
-    from ._scene.ops import rotate_lights, with_resolution
+    from ._scene.ops import rotate_lights
     from ._fit.targets import write_targets
-    from ._scene.scene_xml import load_scene
     from ._render.backends import render_scene
-    from dataclasses import replace
-    scene, settings = load_scene(args.scene)
-    if args.res:
-        scene = with_resolution(scene, *args.res)
+    scene, settings = _scene_from_args(args)
     if not scene.lights or scene.height is None:
         raise BumpfitError("--lights needs a scene with a light to rotate and a sampled height field")
     model = args.normal_model or settings["normal_model"]
@@ -110,10 +123,11 @@ def cmd_render_targets(args):
     start = args.light_angle or 0.0
     angles = [start + 360.0 * k / args.lights for k in range(args.lights)]
     lights, images = [], []
-    for a in angles:
+    for k, a in enumerate(angles):
         lit = rotate_lights(replace(scene, lights=scene.lights[:1]), a)
+        # each image its own seed: like photographs, no two share their noise
         images.append(render_scene(lit, backend=args.backend, normal_model=model, scheme=scheme, spp=args.spp,
-                                   seed=args.seed))
+                                   seed=args.seed * len(angles) + k))
         lights.append(lit.lights[0])
     h = scene.height
     write_targets(out, scene, lights, images, angles, h.shape, h.scale, model, scheme,
@@ -125,10 +139,24 @@ def cmd_envmap(args):
     from ._scene.environment import default_environment
     from ._base.files import write_exr
     out = Path(args.out)
+    if out.suffix.lower() != ".exr":
+        raise BumpfitError(f"--out must name an .exr file, got {out}")
     _check_output(out, args.force)
-    img = default_environment(args.res[1], args.res[0])
+    W, H = args.res
+    if H < 2 or W < 2:
+        raise BumpfitError("an environment map needs at least 2 x 2 texels")
+    if args.sky == "sunsky":
+        from ._base.backend import init
+        from ._scene.sunsky import bake_sunsky
+        init("cpu")
+        img = bake_sunsky(H, W, elevation_deg=args.sun_elevation, azimuth_deg=args.sun_azimuth,
+                          turbidity=args.turbidity)
+        what = f"Mitsuba's sunsky, sun at {args.sun_elevation:g} deg elevation, {args.sun_azimuth:g} deg azimuth"
+    else:
+        img = default_environment(H, W)
+        what = "the embedded procedural sky"
     write_exr(out, img)
-    print(f"wrote {out} ({args.res[0]} x {args.res[1]} lat-long, linear RGB)")
+    print(f"wrote {out} ({W} x {H} lat-long, linear RGB: {what})")
 
 
 def cmd_validate_normals(args):
@@ -154,7 +182,7 @@ def cmd_bench(args):
     from ._study.bench import run_bench
     run_bench(out, quick=args.quick, progress=not args.no_progress)
     print((out / "bench.md").read_text())
-    print(f"wrote bench.json, bench.md, forward.csv, normal_models.csv, scaling.csv, fit.csv, forward_pareto.png, "
+    print(f"wrote bench.json, bench.md, forward.csv, normal_models.csv, environment.csv, scaling.csv, fit.csv, forward_pareto.png, "
           f"pareto.png, scaling.png to {out}/")
 
 
@@ -190,6 +218,10 @@ def build_parser():
     r.add_argument("--light-angle", type=_finite_float, default=None, metavar="DEG",
                    help="rotate the scene's lights by DEG degrees about the y (stem) axis")
     r.add_argument("--res", type=_positive_int, nargs=2, metavar=("W", "H"), help="image size in pixels")
+    r.add_argument("--envmap", default=None, metavar="FILE",
+                   help="a lat-long environment (.exr or .hdr) lighting the scene, replacing the scene's own")
+    r.add_argument("--env-scale", type=float, default=None, metavar="S",
+                   help="multiply the environment's radiance by S (> 0)")
     r.add_argument("--spp", type=_positive_int, default=16,
                    help="samples per pixel (Mitsuba: random; shader: a ceil(sqrt) x ceil(sqrt) grid); default 16")
     r.add_argument("--seed", type=int, default=0, help="Mitsuba's sampler seed")
@@ -198,9 +230,15 @@ def build_parser():
     _add_device_options(r)
     r.set_defaults(func=cmd_render)
 
-    e = sub.add_parser("envmap", help="write the embedded default environment as a lat-long EXR")
+    e = sub.add_parser("envmap", help="write an embedded environment (the procedural sky, or Mitsuba's sunsky) as a lat-long EXR")
     e.add_argument("--out", required=True, help="output .exr path")
     e.add_argument("--res", type=_positive_int, nargs=2, default=(256, 128), metavar=("W", "H"))
+    e.add_argument("--sky", choices=("default", "sunsky"), default="default",
+                   help="default: bumpfit's procedural sky; sunsky: Mitsuba's Hosek-Wilkie sky and sun, baked")
+    e.add_argument("--sun-elevation", type=_finite_float, default=40.0, metavar="DEG", help="sunsky: the sun's elevation")
+    e.add_argument("--sun-azimuth", type=_finite_float, default=60.0, metavar="DEG",
+                   help="sunsky: the sun's azimuth from -z towards +x")
+    e.add_argument("--turbidity", type=_finite_float, default=3.0, help="sunsky: atmospheric turbidity (1 to 10)")
     e.add_argument("--force", action="store_true")
     e.set_defaults(func=cmd_envmap)
 

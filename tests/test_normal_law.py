@@ -86,12 +86,15 @@ def test_backend_auto_rule(T):
                  lights=[rotating_light(30, elevation_deg=20)], camera=Camera(width=32, height=32))
     assert choose_backend(peel, T)[0] == "shader"
     env = replace(peel, environment=LatLongEnvironment(default_environment(16, 32), T=T))
-    assert choose_backend(env, T)[0] == "mitsuba"
+    assert choose_backend(env, T)[0] == "shader"              # the shader models environment light
     mirror = replace(env, material=Material(albedo=(0, 0, 0), kr=1.0))
-    assert choose_backend(mirror, T)[0] == "shader"           # the shader models the mirror lookup
+    assert choose_backend(mirror, T)[0] == "shader"
     deep = replace(peel, height=HeightField(orange_peel(32, 64, seed=0), scale=0.2, T=T))
     backend, why = choose_backend(deep, T)
     assert backend == "mitsuba" and "shadows itself" in why
+    # under a sky alone (no light to rotate) a deep bump still shadows itself: the sky's share
+    backend, why = choose_backend(replace(deep, lights=[], environment=env.environment), T)
+    assert backend == "mitsuba" and "sky" in why, why
 
 
 def test_cli_backend_auto(tmp_path, capsys):

@@ -88,11 +88,27 @@ def read_exr(path) -> np.ndarray:
     return np.asarray(img, dtype=np.float32)
 
 
+def read_hdr(path) -> np.ndarray:
+    """A Radiance .hdr (RGBE) image as (H, W, 3) float32, read by Mitsuba's own Bitmap (which
+    the project has anyway; Pillow cannot read RGBE)."""
+    path = Path(path)
+    if not path.is_file():
+        raise BumpfitError(f"no such image: {path}")
+    try:
+        import mitsuba as mi
+        img = np.array(mi.Bitmap(str(path)), dtype=np.float32)
+    except Exception as e:   # Mitsuba raises RuntimeError for unreadable files
+        raise BumpfitError(f"cannot read HDR image {path}: {str(e).splitlines()[0] if str(e) else 'corrupt file'}") from None
+    return img
+
+
 def read_image(path) -> np.ndarray:
     """EXR (linear float) or PNG (16-bit kept at full depth, scaled to [0, 1])."""
     path = Path(path)
     if path.suffix.lower() == ".exr":
         return read_exr(path)
+    if path.suffix.lower() == ".hdr":
+        return read_hdr(path)
     if not path.is_file():
         raise BumpfitError(f"no such image: {path}")
     if path.suffix.lower() == ".png":

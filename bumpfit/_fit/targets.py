@@ -1,15 +1,18 @@
 """Target folders: images of one scene under several lights, plus ``manifest.json``.
 
-manifest.json::
+manifest.json (version 2; version 1, without an environment, still loads)::
 
-    {"format": "bumpfit-targets", "version": 1,
-     "scene": {surface, material, camera},          # see _scene/serialize.py
+    {"format": "bumpfit-targets", "version": 2,
+     "scene": {surface, material, camera,           # see _scene/serialize.py
+               "environment": {"file": "environment.exr", "scale": 1.0, "to_world": [[4 x 4]]}},
      "normal_model": "tangent", "scheme": "bilinear",
      "height": {"shape": [H, W], "scale": 0.006},  # the height map's size and nominal scale
      "true_height": "height_true.exr",              # optional: world-unit truth, for metrics
      "images": [{"file": "target_000.exr", "light": {...}, "angle_deg": 0.0}, ...]}
 
-Images are linear EXR, or 16-bit PNG (read at full depth, radiance = value / 65535).
+Images are linear EXR, or 16-bit PNG (read at full depth, radiance = value / 65535). The
+environment image is copied into the folder, so a folder is complete on its own. Unknown
+versions and unknown keys are refused with a one-line error.
 """
 
 from __future__ import annotations
@@ -21,9 +24,15 @@ import numpy as np
 
 from .._base.errors import BumpfitError
 from .._base.files import read_exr, read_image, read_json, write_exr, write_json, write_png
-from .._scene.serialize import light_from_json, light_to_json, scene_from_json, scene_to_json
+from .._scene.serialize import (check_keys, environment_to_json, light_from_json, light_to_json, scene_from_json,
+                                scene_to_json)
 
 MANIFEST = "manifest.json"
+VERSIONS = (1, 2)
+MANIFEST_KEYS = {"format", "version", "scene", "normal_model", "scheme", "height", "true_height", "images"}
+IMAGE_KEYS = {"file", "light", "angle_deg"}
+HEIGHT_KEYS = {"shape", "scale"}
+ENVIRONMENT_FILE = "environment.exr"
 
 
 @dataclass
@@ -49,7 +58,11 @@ def write_targets(folder, scene, lights, images, angles, height_shape, height_sc
         write_exr(folder / name, img)
         write_png(folder / f"target_{k:03d}.png", img)
         entries.append({"file": name, "light": light_to_json(light), "angle_deg": float(angle)})
-    manifest = {"format": "bumpfit-targets", "version": 1, "scene": scene_to_json(scene),
+    scene_json = scene_to_json(scene)
+    if scene.environment is not None:
+        write_exr(folder / ENVIRONMENT_FILE, scene.environment.radiance_np())
+        scene_json["environment"] = environment_to_json(scene.environment, ENVIRONMENT_FILE)
+    manifest = {"format": "bumpfit-targets", "version": 2, "scene": scene_json,
                 "normal_model": normal_model, "scheme": scheme,
                 "height": {"shape": [int(height_shape[0]), int(height_shape[1])], "scale": float(height_scale)},
                 "images": entries}
@@ -70,11 +83,16 @@ def load_targets(folder) -> Targets:
     where = str(mpath)
     if not isinstance(m, dict) or not isinstance(m.get("images"), list) or not m["images"]:
         raise BumpfitError(f"{where}: expected an object with a non-empty 'images' list")
-    scene = scene_from_json(m.get("scene", {}), where)
+    if m.get("version") not in VERSIONS:
+        raise BumpfitError(f"{where}: manifest version {m.get('version')!r} is not one this bumpfit reads "
+                           f"({', '.join(map(str, VERSIONS))}); a newer bumpfit wrote it?")
+    check_keys(m, MANIFEST_KEYS, where)
+    scene = scene_from_json(m.get("scene", {}), where, folder=folder)
     lights, images, angles = [], [], []
     for k, entry in enumerate(m["images"]):
         if not isinstance(entry, dict) or "file" not in entry or "light" not in entry:
             raise BumpfitError(f"{where}: image entry {k} needs 'file' and 'light'")
+        check_keys(entry, IMAGE_KEYS, f"{where} image entry {k}")
         img = read_image(folder / str(entry["file"]))
         if img.ndim == 2:
             img = np.repeat(img[..., None], 3, -1)
@@ -94,6 +112,7 @@ def load_targets(folder) -> Targets:
         from dataclasses import replace
         scene = replace(scene, camera=replace(scene.camera, width=W, height=H))
     h = m.get("height", {})
+    check_keys(h, HEIGHT_KEYS, f"{where} height")
     try:
         shape = (int(h["shape"][0]), int(h["shape"][1]))
         scale = float(h.get("scale", 0.01))

@@ -19,8 +19,14 @@ def make_normalizer(spec: str):
 
 
 def render_scene(scene, backend="shader", normal_model="tangent", scheme="bilinear", spp=16, seed=0,
-                 normalization="exact", integrator=None):
-    """Render the scene's lights together (summed) into an (H, W, 3) float32 array."""
+                 normalization="exact", integrator=None, passes="separate"):
+    """Render the scene's lights together (summed) into an (H, W, 3) float32 array.
+
+    Mitsuba, ``passes="separate"`` (default): light is additive, so the environment (``path``
+    at max_depth 2: direct light, which is all a convex surface receives) and each light
+    (``direct``) are rendered apart, each at ``spp`` with its own seed, and summed. Rendered
+    together, the path tracer picks one emitter per sample, and that choice puts noise of
+    about 1 / sqrt(spp / emitters) on every light's share; ``"joint"`` keeps that."""
     import numpy as np
     if backend == "shader":
         from .shader import render, to_numpy
@@ -33,46 +39,75 @@ def render_scene(scene, backend="shader", normal_model="tangent", scheme="biline
         from .mitsuba_plugin import scene_dict
         if normalization not in (None, "exact"):
             raise BumpfitError("normalization cube maps are a shader feature; use --backend shader")
-        integ = integrator or ("path" if scene.environment is not None else "direct")
-        img = mi.render(mi.load_dict(scene_dict(scene, normal_model, scheme, integ)), spp=spp, seed=seed)
-        return np.array(img, dtype=np.float32)[..., :3]
+        from dataclasses import replace
+        if passes == "joint" or (scene.environment is None and len(scene.lights) <= 1):
+            integ = integrator or ("path" if scene.environment is not None else "direct")
+            img = mi.render(mi.load_dict(scene_dict(scene, normal_model, scheme, integ, max_depth=2)), spp=spp, seed=seed)
+            return np.array(img, dtype=np.float32)[..., :3]
+        parts = []
+        if scene.environment is not None:
+            parts.append((replace(scene, lights=[]), integrator or "path"))
+        parts += [(replace(scene, lights=[light], environment=None), integrator or "direct") for light in scene.lights]
+        total = 0.0
+        for k, (part, integ) in enumerate(parts):
+            ms = mi.load_dict(scene_dict(part, normal_model, scheme, integ, max_depth=2))
+            total = total + np.array(mi.render(ms, spp=spp, seed=seed * 1000 + k), dtype=np.float64)[..., :3]
+        return np.asarray(total, dtype=np.float32)
     raise BumpfitError(f"unknown backend {backend!r}; choose shader or mitsuba")
 
 
 def choose_backend(scene, T, shadow_fraction=0.02):
     """The shader unless the scene holds light it does not model, and why.
 
-    * environment illumination: with an environment map and a non-zero albedo the diffuse
-      environment light (which the shader omits; it models the mirror lookup only) changes the
-      image, so Mitsuba's path tracer is needed;
-    * cast shadows from the bump: a bump of slope s can shadow itself only where the light
-      stands less than atan(s) above the tangent plane, and about half of such points are in a
-      shadow; weighting by the shading cos(n, l) turns that into a share of the image's light.
-      If that share exceeds ``shadow_fraction`` (2%) for some light, Mitsuba is needed. Near a
-      sphere's terminator every bump is at risk, but there the shading is dim, hence the weight.
+    The shader models point, directional and environment light (suns, sky, mirror) on a convex
+    surface; what it leaves out is the bump's shadowing of itself. A bump of slope s can shadow
+    a point only from directions less than atan(s) above the tangent plane, and about half of
+    such points are in a shadow; weighting by the shading cos(n, l) turns that into a share of
+    the image's light, for each light and for the environment's sky (its texels as directions,
+    its suns as lights). If that share exceeds ``shadow_fraction`` (2%) anywhere, Mitsuba is
+    needed. Near a sphere's terminator every bump is at risk, but there the shading is dim,
+    hence the weight.
     """
     import numpy as np
     from .._scene.normal_law import scene_bump_statistics
     from .shader import light_at, trace
-    if scene.environment is not None and float(np.max(scene.material.albedo)) > 0:
-        return "mitsuba", "mitsuba: the environment lights the diffuse surface, which the shader does not model"
-    if scene.height is None or not scene.lights:
-        return "shader", "shader: no bump to cast shadows and no environment light"
+    if scene.height is None:
+        return "shader", "shader: no bump to cast shadows"
     _, slope, _ = scene_bump_statistics(scene, T)
     hits = trace(scene, T, 1)
     n = np.stack([np.array(c) for c in hits.sp.n], -1)
     hit = np.array(hits.hit, dtype=bool)
-    worst = 0.0
-    for light in scene.lights:
+    lights = list(scene.lights)
+    worst, sources = 0.0, "light"
+    if scene.environment is not None:
+        from .env_lighting import lighting_of
+        from .._scene.environment import latlong_directions, latlong_solid_angles
+        from .._scene.scene import DirectionalLight
+        light = lighting_of(scene.environment)
+        lights += [DirectionalLight(direction=tuple(d), irradiance=tuple(e))
+                   for d, e in zip(light.sun_directions, light.sun_irradiance)]
+        sky = light.glossy_map(33).array.mean(-1)             # a coarse copy is enough for a share
+        h, w = sky.shape
+        dirs = latlong_directions(h, w).reshape(-1, 3) @ scene.environment.rotation.T
+        weight = sky.ravel() * latlong_solid_angles(h, w).ravel()
+        pick = np.flatnonzero(hit)[:: max(1, int(hit.sum()) // 2000)]      # a sample of the visible points
+        cos = np.clip(n[pick] @ dirs.T, 0, None)
+        at_risk = np.arcsin(np.clip(cos, 0, 1)) < np.arctan(slope)
+        total = (cos * weight).sum(1)
+        share = 0.5 * (cos * at_risk * weight).sum(1) / np.maximum(total, 1e-30)
+        worst, sources = float(share.mean()) if len(share) else 0.0, "sky"
+    for light in lights:
         l, _ = light_at(light, hits.sp.p, T)
         cos = np.sum(n * np.stack([np.array(c) for c in l], -1), -1)
         lit = hit & (cos > 0)
         if lit.any():
             c = np.clip(cos[lit], 0, 1)
             at_risk = np.arcsin(c) < np.arctan(slope)
-            worst = max(worst, 0.5 * float(np.sum(c * at_risk) / np.sum(c)))
+            share = 0.5 * float(np.sum(c * at_risk) / np.sum(c))
+            if share > worst:
+                worst, sources = share, "light"
     if worst > shadow_fraction:
         return "mitsuba", (f"mitsuba: the bump (slope up to {slope:.3g}) shadows itself on about {100 * worst:.1f}% "
-                           f"of the image's light (> {100 * shadow_fraction:g}%)")
-    return "shader", (f"shader: the bump's self-shadowing touches about {100 * worst:.2f}% of the image's light "
-                      f"(<= {100 * shadow_fraction:g}%) and there is no environment light")
+                           f"of the {sources}'s light (> {100 * shadow_fraction:g}%)")
+    return "shader", (f"shader: the bump's self-shadowing touches at most about {100 * worst:.2f}% of a light's "
+                      f"or the sky's light (<= {100 * shadow_fraction:g}%)")

@@ -203,7 +203,11 @@ def scene_dict(scene, normal_model="tangent", scheme="bilinear", integrator="dir
     if isinstance(env, CubeMapEnvironment):
         env = env.to_latlong()
     if isinstance(env, LatLongEnvironment):
-        d["environment"] = {"type": "envmap", "bitmap": _bitmap(env.array)}
+        scale = env.scale
+        if isinstance(scale, dr.ArrayBase):
+            scale = float(np.array(scale).ravel()[0])
+        d["environment"] = {"type": "envmap", "bitmap": _bitmap(env.array), "scale": float(scale),
+                            "to_world": mi.ScalarTransform4f(env.to_world_matrix().tolist())}
     return d
 
 

@@ -1,9 +1,10 @@
 """The deterministic per-pixel shader: bumpfit's fast, noise-free, differentiable renderer.
 
 One analytic ray-surface hit per (sub)pixel, the height field's derivatives, a perturbed normal,
-then Lambert + Blinn-Phong for each light plus a mirror lookup of the environment. There are no
-cast shadows; the base surface's own attached shadow (n . l <= 0 for the unbumped normal) is
-kept, as Mitsuba's integrators see it. Every step is Dr.Jit arithmetic, so one call records a
+then Lambert + Blinn-Phong for each light, plus the environment's light (its suns, the sky's
+diffuse irradiance and glossy reflection, and the mirror lookup: :mod:`.env_lighting`). There
+are no cast shadows; the base surface's own attached shadow (n . l <= 0 for the unbumped
+normal) is kept, as Mitsuba's integrators see it. Every step is Dr.Jit arithmetic, so one call records a
 graph that reverse- or forward-mode AD can differentiate with respect to height texels, albedo,
 specular parameters and light positions.
 """
@@ -31,6 +32,9 @@ class Hits:
     supersample: int
     width: int
     height: int
+    samples_per_pixel: int = 1
+    pixel_id: object = None    # UInt pixel of each sample, and which of its sub-samples it is (a UInt
+    sub_sample: object = 0     # or one int for all): they place each sample's quadrature pattern
 
 
 def camera_rays(camera, T, supersample: int = 1):
@@ -58,6 +62,7 @@ def camera_rays(camera, T, supersample: int = 1):
 
 def trace(scene, T, supersample: int = 1) -> Hits:
     """Intersect the camera rays with the surface once; the bump does not move geometry."""
+    ss = int(supersample)
     o, d = camera_rays(scene.camera, T, supersample)
     t, hit = scene.surface.intersect(o, d, T)
     p = o + t * d
@@ -65,7 +70,8 @@ def trace(scene, T, supersample: int = 1) -> Hits:
     uv = T.Array2(dr.select(hit, uv.x, 0.5), dr.select(hit, uv.y, 0.5))
     sp = scene.surface.point(uv, T)
     return Hits(d=d, hit=hit, sp=sp, supersample=int(supersample),
-                width=scene.camera.width, height=scene.camera.height)
+                width=scene.camera.width, height=scene.camera.height, samples_per_pixel=ss * ss,
+                pixel_id=dr.arange(T.UInt, dr.width(d)) // (ss * ss), sub_sample=dr.arange(T.UInt, dr.width(d)) % (ss * ss))
 
 
 def _vec3(value, T):
@@ -139,13 +145,31 @@ def shade(scene, hits, normal, light, T):
     return dr.select(lit, value * E, 0.0)
 
 
-def environment_term(scene, hits, normal, T):
-    """Mirror reflection kr env(reflect(-v, n)) on hits and the visible background elsewhere."""
+def environment_term(scene, hits, normal, T, options=None):
+    """What the environment adds towards the camera: on hits its suns, the sky's diffuse
+    irradiance and glossy reflection and the mirror term kr env(reflect(-v, n')); elsewhere the
+    visible background. None without an environment."""
+    from .env_lighting import lighting_of
     env = scene.environment
     if env is None:
         return None
-    refl = env.eval(reflect(hits.d, normal)) * scene.material.kr if scene.material.kr else 0.0
-    return dr.select(hits.hit, refl, env.eval(hits.d))
+    m, sp = scene.material, hits.sp
+    v = -hits.d
+    light = lighting_of(env, options)
+    scale = env.scale
+    albedo = _albedo(m, sp.uv, T)
+    radiance = albedo * light.irradiance(normal) * (scale / math.pi)
+    for sun in light.suns:
+        radiance = radiance + shade(scene, hits, normal, DirectionalLight(sun.direction, sun.irradiance * scale), T)
+    if isinstance(m.ks, dr.ArrayBase) or m.ks:
+        pixel = hits.pixel_id if hits.pixel_id is not None else dr.arange(T.UInt, dr.width(v))
+        radiance = radiance + light.glossy(normal, sp.n, v, m.ks, m.shininess, pixel, hits.sub_sample,
+                                           hits.samples_per_pixel) * scale
+    if isinstance(m.kr, dr.ArrayBase) or m.kr:
+        mirror = reflect(hits.d, normal)
+        seen = (dr.dot(sp.n, mirror) > 0) & (dr.dot(sp.n, v) > 0)     # the surface blocks what is below it
+        radiance = radiance + dr.select(seen, env.eval(mirror) * m.kr, 0.0)
+    return dr.select(hits.hit, radiance, env.eval(hits.d))
 
 
 def pixel_average(x, hits):
@@ -157,7 +181,7 @@ def pixel_average(x, hits):
 
 
 def render(scene, *, normal_model="tangent", scheme="bilinear", normalizer=None, supersample=1,
-           lights=None, T=None, hits=None, environment_in="every"):
+           lights=None, T=None, hits=None, environment_in="every", env_options=None):
     """Render one image per light: a list of Dr.Jit Array3 (pixel-major, row 0 at the top).
 
     With ``lights`` None the scene's lights are used; with no lights at all the environment
@@ -169,7 +193,7 @@ def render(scene, *, normal_model="tangent", scheme="bilinear", normalizer=None,
     T = T or array_namespace()
     hits = hits or trace(scene, T, supersample)
     normal, _ = shade_normals(scene, hits, T, normal_model, scheme, normalizer)
-    env = environment_term(scene, hits, normal, T)
+    env = environment_term(scene, hits, normal, T, env_options)
     lights = scene.lights if lights is None else lights
     images = []
     for k, light in enumerate(lights or [None]):

@@ -1,9 +1,13 @@
-"""Environment maps: lat-long and cube-map forms, the reflection lookup, and an embedded
-procedural default.
+"""Environment maps: lat-long and cube-map forms with a rotation and a scale, the reflection
+lookup, and an embedded procedural default.
 
-Lat-long convention (Mitsuba's ``envmap``): for a world direction w, u = atan2(w_x, -w_z) / 2pi
-(wrapped to [0, 1)) over texel-centred columns, v = acos(w_y) / pi with row 0 at +y and the last
-row at -y (align-corners).
+Lat-long convention (Mitsuba's ``envmap``, read in its source and checked against its ``eval``):
+for a direction w in the map's own frame, u = atan2(w_x, -w_z) / 2pi (wrapped to [0, 1)) over
+texel-centred columns, v = acos(w_y) / pi with row 0 at +y and the last row at -y (rows sit on
+the corners: row r is at v = r / (H - 1)); bilinear, periodic across the seam.
+
+``to_world`` (a rotation) and ``scale`` follow Mitsuba's envmap too: the radiance arriving from
+world direction w is ``scale * map(to_world^-1 w)``.
 """
 
 from __future__ import annotations
@@ -13,8 +17,8 @@ import math
 import drjit as dr
 import numpy as np
 
-from .cubemap import check_faces, face_coords, face_directions, sample_faces
 from .._base.errors import BumpfitError
+from .cubemap import check_faces, face_coords, face_directions, sample_faces
 
 
 def reflect(incident, n):
@@ -29,12 +33,96 @@ def latlong_uv_np(d: np.ndarray):
     return u - np.floor(u), np.arccos(np.clip(d[..., 1], -1, 1)) / np.pi
 
 
-class LatLongEnvironment:
-    """An (H, W, 3) radiance map in lat-long form."""
+def latlong_directions(height: int, width: int) -> np.ndarray:
+    """(H, W, 3) unit directions of a lat-long map's texels (in the map's frame)."""
+    v = (np.arange(height) / (height - 1))[:, None]
+    u = ((np.arange(width) + 0.5) / width)[None, :]
+    theta, phi = np.pi * v, 2 * np.pi * u
+    return np.stack(np.broadcast_arrays(np.sin(theta) * np.sin(phi), np.cos(theta), -np.sin(theta) * np.cos(phi)), -1)
 
-    DRJIT_STRUCT = {"data": object}     # traversable, so a frozen loss may read it
 
-    def __init__(self, data: np.ndarray, T=None):
+def latlong_solid_angles(height: int, width: int) -> np.ndarray:
+    """(H, W) solid angle each texel carries under bilinear interpolation: the integral of its
+    tent (linear in theta between neighbouring rows, half a tent at the poles) times sin(theta)."""
+    dt = math.pi / (height - 1)
+    theta = np.arange(height) * dt
+    # integral of the tent centred at theta_r over [theta_r - dt, theta_r + dt] (clipped to [0, pi])
+    # of sin(theta); closed form of the two linear halves
+    def half(a, b, at):           # integral over [a, b] of (1 - |t - at| / dt) sin t dt
+        t = np.linspace(a, b, 65)
+        w = np.clip(1 - np.abs(t - at) / dt, 0, None) * np.sin(t)
+        return np.trapezoid(w, t, axis=0)
+    lo = np.maximum(theta - dt, 0.0)
+    hi = np.minimum(theta + dt, math.pi)
+    rows = half(lo, theta, theta) + half(theta, hi, theta)
+    return np.repeat((rows * 2 * math.pi / width)[:, None], width, axis=1)
+
+
+def check_rotation(to_world, what: str = "the environment's to_world") -> np.ndarray:
+    """A 3 x 3 rotation from a 3 x 3 or 4 x 4 matrix (translation ignored, as for directions);
+    anything else (a scale, a shear, a mirror) is refused."""
+    m = np.asarray(to_world, dtype=np.float64)
+    if m.shape == (4, 4):
+        if not np.allclose(m[3], (0, 0, 0, 1)):
+            raise BumpfitError(f"{what} must be an affine 4 x 4 matrix (last row 0 0 0 1)")
+        m = m[:3, :3]
+    if m.shape != (3, 3) or not np.all(np.isfinite(m)):
+        raise BumpfitError(f"{what} must be a finite 3 x 3 or 4 x 4 matrix, got shape {m.shape}")
+    if not np.allclose(m @ m.T, np.eye(3), atol=1e-5) or np.linalg.det(m) < 0:
+        raise BumpfitError(f"{what} is not a rotation (it scales, shears or mirrors directions)")
+    return m
+
+
+def check_scale(scale, what: str = "the environment's scale"):
+    if isinstance(scale, dr.ArrayBase):       # a parameter being fitted
+        return scale
+    try:
+        s = float(scale)
+    except (TypeError, ValueError):
+        raise BumpfitError(f"{what} must be a number, got {scale!r}") from None
+    if not (math.isfinite(s) and s > 0):
+        raise BumpfitError(f"{what} must be finite and positive, got {scale!r}")
+    return s
+
+
+class _Rotated:
+    """What both environment forms share: the frame and the scale (and a cache that the
+    renderer fills with the map's lighting terms, :func:`bumpfit._render.env_lighting.lighting_of`)."""
+
+    def _init_frame(self, to_world, scale):
+        self.rotation = check_rotation(np.eye(3) if to_world is None else to_world)
+        self.scale = check_scale(scale)
+        self._lighting = {}
+
+    def to_world_matrix(self) -> np.ndarray:
+        m = np.eye(4)
+        m[:3, :3] = self.rotation
+        return m
+
+    def to_local(self, w):
+        """World directions (Dr.Jit Array3) into the map's frame (to_world^-1 = transpose)."""
+        if np.allclose(self.rotation, np.eye(3)):
+            return w
+        r = self.rotation.tolist()
+        return self.T.Array3(*(r[0][i] * w.x + r[1][i] * w.y + r[2][i] * w.z for i in range(3)))
+
+    def with_frame(self, to_world=None, scale=None):
+        """The same map with another rotation and/or scale (the lighting terms are recomputed)."""
+        clone = self.__class__.__new__(self.__class__)
+        clone.__dict__.update(self.__dict__)
+        cache = self._lighting
+        clone._init_frame(self.rotation if to_world is None else to_world, self.scale if scale is None else scale)
+        if np.array_equal(clone.rotation, self.rotation):
+            clone._lighting = cache         # the lighting terms do not depend on the scale
+        return clone
+
+
+class LatLongEnvironment(_Rotated):
+    """An (H, W, 3) radiance map in lat-long form, with Mitsuba's ``to_world`` and ``scale``."""
+
+    DRJIT_STRUCT = {"data": object, "_lighting": dict}     # traversable, so a frozen loss may read it
+
+    def __init__(self, data: np.ndarray, T=None, to_world=None, scale=1.0):
         from .._base.backend import array_namespace
         data = np.asarray(data, dtype=np.float32)
         if data.ndim != 3 or data.shape[2] != 3 or data.shape[0] < 2 or data.shape[1] < 2:
@@ -45,11 +133,16 @@ class LatLongEnvironment:
         self.array = data
         self.shape = data.shape[:2]
         self.data = self.T.Float(data.astype(np.float64 if self.T.double else np.float32).ravel())
+        self._init_frame(to_world, scale)
 
     def eval(self, w):
-        """Radiance arriving from direction w (Dr.Jit Array3)."""
+        """Radiance arriving from world direction w (Dr.Jit Array3), scale included."""
+        return self.eval_local(self.to_local(w)) * self.scale
+
+    def eval_local(self, w):
+        """The map's value towards w in its own frame (no scale)."""
         T, (H, W) = self.T, self.shape
-        w = dr.normalize(w)
+        w = w * dr.rsqrt(dr.maximum(dr.squared_norm(w), 1e-30))
         u = dr.atan2(w.x, -w.z) * (0.5 / math.pi)
         u = u - dr.floor(u)
         v = dr.safe_acos(dr.clip(w.y, -1.0, 1.0)) / math.pi
@@ -79,60 +172,90 @@ class LatLongEnvironment:
         g = lambda i, j: a[i, j % W]
         top = g(y0, x0) * (1 - fx) + g(y0, x0 + 1) * fx
         bot = g(y0 + 1, x0) * (1 - fx) + g(y0 + 1, x0 + 1) * fx
-        return CubeMapEnvironment(top * (1 - fy) + bot * fy, T=self.T)
+        return CubeMapEnvironment(top * (1 - fy) + bot * fy, T=self.T, to_world=self.rotation, scale=self.scale)
+
+    def radiance_np(self) -> np.ndarray:
+        """The map itself, (H, W, 3) in its own frame (no scale), for precomputations."""
+        return self.array
 
 
-class CubeMapEnvironment:
-    """Six (R, R, 3) faces, +x -x +y -y +z -z (OpenGL convention), bilinear within a face."""
+class CubeMapEnvironment(_Rotated):
+    """Six (R, R, 3) faces, +x -x +y -y +z -z (OpenGL convention), bilinear within a face, with
+    a ``to_world`` rotation and a ``scale`` as for lat-long maps."""
 
-    DRJIT_STRUCT = {"data": object}
+    DRJIT_STRUCT = {"data": object, "_lighting": dict}
 
-    def __init__(self, faces: np.ndarray, T=None):
+    def __init__(self, faces: np.ndarray, T=None, to_world=None, scale=1.0):
         from .._base.backend import array_namespace
         faces = check_faces(faces)
         if faces.shape[3] != 3:
             raise BumpfitError(f"cube-map faces must have 3 channels, got {faces.shape[3]}")
         self.T = T or array_namespace()
+        if not np.all(np.isfinite(faces)) or faces.min() < 0:
+            raise BumpfitError("the cube map has negative, NaN or Inf pixels")
         self.faces = faces
         self.res = faces.shape[1]
         self.data = self.T.Float(faces.astype(np.float64 if self.T.double else np.float32).ravel())
+        self._init_frame(to_world, scale)
 
     def eval(self, w):
+        return self.eval_local(self.to_local(w)) * self.scale
+
+    def eval_local(self, w):
         face, s, t = face_coords(w, self.T)
         return self.T.Array3(*sample_faces(self.data, self.res, 3, face, s, t, self.T, bilinear=True))
 
     def to_latlong(self, height: int = 128, width: int = 256) -> LatLongEnvironment:
-        """Resample into lat-long form (for Mitsuba's envmap)."""
-        v = (np.arange(height) / (height - 1))[:, None]
-        u = ((np.arange(width) + 0.5) / width)[None, :]
-        th, ph = np.pi * v, 2 * np.pi * u
-        d = np.stack(np.broadcast_arrays(np.sin(th) * np.sin(ph), np.cos(th), -np.sin(th) * np.cos(ph)), -1).reshape(-1, 3)
+        """Resample into lat-long form (for Mitsuba's envmap), keeping the frame and scale."""
+        d = latlong_directions(height, width).reshape(-1, 3)
         w = self.T.Array3(*(self.T.Float(d[:, c]) for c in range(3)))
-        rgb = self.eval(w)
-        img = np.stack([np.array(c) for c in rgb], -1).reshape(height, width, 3)
-        return LatLongEnvironment(img, T=self.T)
+        img = np.stack([np.array(c) for c in self.eval_local(w)], -1).reshape(height, width, 3)
+        return LatLongEnvironment(img, T=self.T, to_world=self.rotation, scale=self.scale)
+
+    def radiance_np(self, height: int | None = None) -> np.ndarray:
+        """The map resampled to lat-long, (H, W, 3) in its own frame (no scale)."""
+        height = height or max(16, 2 * self.res)
+        return self.to_latlong(height, 2 * height).array
 
     @classmethod
-    def from_strip(cls, strip: np.ndarray, T=None):
+    def from_strip(cls, strip: np.ndarray, T=None, **frame):
         """A horizontal strip image (R x 6R x 3), faces left to right in +x -x +y -y +z -z order."""
         strip = np.asarray(strip)
         if strip.ndim != 3 or strip.shape[1] != 6 * strip.shape[0]:
             raise BumpfitError(f"a cube-map strip must be R x 6R pixels, got {strip.shape[1]} x {strip.shape[0]}")
         R = strip.shape[0]
-        return cls(np.stack([strip[:, k * R:(k + 1) * R] for k in range(6)]), T=T)
+        return cls(np.stack([strip[:, k * R:(k + 1) * R] for k in range(6)]), T=T, **frame)
 
     def to_strip(self) -> np.ndarray:
         return np.concatenate(list(self.faces), axis=1)
 
 
+def load_environment(path, to_world=None, scale=1.0, T=None) -> LatLongEnvironment:
+    """A lat-long environment from an EXR or Radiance HDR file, checked: RGB, at least 2 x 2,
+    finite and non-negative; a rotation for to_world, a positive scale."""
+    from pathlib import Path
+    from .._base.files import read_image
+    path = Path(path)
+    if path.suffix.lower() not in (".exr", ".hdr"):
+        raise BumpfitError(f"{path}: an environment map must be a lat-long .exr or .hdr file")
+    img = read_image(path)
+    if img.ndim != 3 or img.shape[2] not in (3, 4):
+        raise BumpfitError(f"{path}: an environment map must be an RGB image, got "
+                           f"{1 if img.ndim == 2 else img.shape[2]} channel(s)")
+    img = img[..., :3]
+    if img.shape[0] < 2 or img.shape[1] < 2:
+        raise BumpfitError(f"{path}: an environment map needs at least 2 x 2 pixels, got {img.shape[1]} x {img.shape[0]}")
+    if not np.all(np.isfinite(img)):
+        raise BumpfitError(f"{path}: the environment map has NaN or Inf pixels")
+    if img.min() < 0:
+        raise BumpfitError(f"{path}: the environment map has negative pixels")
+    return LatLongEnvironment(img, T=T, to_world=to_world, scale=check_scale(scale))
+
+
 def default_environment(height: int = 128, width: int = 256) -> np.ndarray:
     """An embedded procedural sky (no download): warm sun, blue sky gradient, horizon glow,
     a grey-green ground and a few coloured panels, so that reflections show orientation."""
-    v = (np.arange(height) / (height - 1))[:, None]
-    u = ((np.arange(width) + 0.5) / width)[None, :]
-    theta, phi = np.pi * v, 2 * np.pi * u
-    # direction with Mitsuba's convention: u = atan2(x, -z) / 2pi, v = acos(y) / pi
-    d = np.stack(np.broadcast_arrays(np.sin(theta) * np.sin(phi), np.cos(theta), -np.sin(theta) * np.cos(phi)), -1)
+    d = latlong_directions(height, width)
     y = d[..., 1:2]
     sky = np.where(y > 0, (1 - y) * np.array([0.9, 0.95, 1.0]) + y * np.array([0.25, 0.45, 0.95]),
                    np.array([0.28, 0.3, 0.22]) * (1 + 0.5 * y))

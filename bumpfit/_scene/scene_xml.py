@@ -4,8 +4,10 @@ bumpfit reads a deliberately small part of the format, the part its scenes use:
 ``<default>`` substitution; a ``perspective`` or ``orthographic`` sensor with a ``lookat``
 transform and an ``hdrfilm``; one ``sphere`` or ``rectangle`` whose ``to_world`` is a
 ``<matrix>``, carrying a ``bumpfit`` BSDF (height from a nested ``bitmap`` texture or a
-``procedural`` string); ``point``, ``directional`` and ``envmap`` emitters. Anything else is a
-clear error rather than a silent misreading.
+``procedural`` string); ``point``, ``directional`` and ``envmap`` emitters (an envmap with a
+``filename``, an optional ``scale`` and an optional ``to_world`` made of ``<matrix>`` and
+``<rotate>`` steps that must amount to a rotation). Anything else is a clear error rather than a
+silent misreading.
 """
 
 from __future__ import annotations
@@ -68,12 +70,39 @@ def _matrix(transform, what):
     return np.array(_floats(m.get("value", ""), 16, f"{what} matrix")).reshape(4, 4)
 
 
+def _rotation(transform, what):
+    """A 3 x 3 rotation from a to_world of <matrix> and <rotate> steps, composed in order as
+    Mitsuba does (each step applied after the ones before it)."""
+    from .environment import check_rotation
+    m = np.eye(4)
+    for step in transform:
+        if step.tag == "matrix":
+            t = np.array(_floats(step.get("value", ""), 16, f"{what} matrix")).reshape(4, 4)
+        elif step.tag == "rotate":
+            if "value" in step.attrib:
+                axis = np.array(_floats(step.get("value"), 3, f"{what} rotate axis"))
+            else:
+                axis = np.array([float(step.get(k, "0")) for k in "xyz"])
+            if abs(np.linalg.norm(axis) - 1) > 1e-6:
+                raise BumpfitError(f"{what}: a rotate axis must be a unit vector (Mitsuba does not normalise it), "
+                                   f"got {axis.tolist()}")
+            a = np.radians(_floats(step.get("angle", ""), 1, f"{what} rotate angle")[0])
+            k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+            t = np.eye(4)
+            t[:3, :3] = np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * (k @ k)
+        else:
+            raise BumpfitError(f"{what}: bumpfit reads <matrix> and <rotate> in an environment's to_world, "
+                               f"not <{step.tag}>")
+        m = t @ m
+    return check_rotation(m, f"{what}'s to_world")
+
+
 def load_scene(path):
     """Parse a bumpfit scene XML into a :class:`Scene` (and the BSDF's render settings).
 
     Returns (scene, settings) where settings holds normal_model and scheme named in the file.
     """
-    from .environment import LatLongEnvironment
+    from .environment import load_environment
     from .geometry import Quad, Sphere
     from .height import HeightField, procedural_height
     from .._base.files import read_exr
@@ -154,7 +183,9 @@ def load_scene(path):
                 fn = _value(props, "filename", "str")
                 if not fn:
                     raise BumpfitError(f"{path}: the envmap needs a filename")
-                env = LatLongEnvironment(read_exr(base / fn)[..., :3])
+                tw = el.find("transform")
+                rot = _rotation(tw, f"{path}: the envmap") if tw is not None else None
+                env = load_environment(base / fn, to_world=rot, scale=_value(props, "scale", "float", 1.0))
             else:
                 raise BumpfitError(f"{path}: unsupported emitter type {typ!r}")
         else:

@@ -74,6 +74,69 @@ def forward(T, quick):
     return rows, float(np.sqrt(np.mean(ref.astype(np.float64) ** 2)))
 
 
+def environment_forward(T, quick):
+    """Under environment light: the shader's image error and time against Mitsuba's path tracer
+    (bumpfit's BSDF, max_depth 2) at increasing spp, both against a high-spp Mitsuba reference
+    of the orange under the embedded sky with a glossy lobe."""
+    import mitsuba as mi
+    from .._render.mitsuba_plugin import scene_dict
+    from .._scene.environment import LatLongEnvironment, default_environment
+    scene, _, _ = _sphere_problem(T, image=48 if quick else 96)
+    env = LatLongEnvironment(default_environment(64 if quick else 128, 128 if quick else 256), T=T)
+    scene = replace(scene, lights=[], environment=env,
+                    material=Material(albedo=(0.85, 0.38, 0.06), ks=0.25, shininess=50.0))
+    ms = mi.load_dict(scene_dict(scene, "tangent", "bilinear", "path", max_depth=2))
+    ref = np.mean([np.array(mi.render(ms, spp=1024 if quick else 8192, seed=100 + s))[..., :3]
+                   for s in range(2)], 0)
+    rows = []
+    for ss in ((1, 2) if quick else (1, 2, 3, 4)):
+        first, med, img = timed(lambda: render(scene, supersample=ss, T=T)[0])
+        rows.append({"method": "shader (environment)", "samples_per_pixel": ss * ss, "first_call_s": first,
+                     "median_s": med, "rmse": _rmse(to_numpy(img, scene.camera), ref)})
+    for spp in ((4, 16, 64) if quick else (4, 16, 64, 256, 1024)):
+        first, med, img = timed(lambda: mi.render(ms, spp=spp, seed=1))
+        rows.append({"method": "mitsuba plugin (environment)", "samples_per_pixel": spp, "first_call_s": first,
+                     "median_s": med, "rmse": _rmse(np.array(img)[..., :3], ref)})
+    return rows
+
+
+def environment_term_costs(T, n):
+    """ns per point of each environment term (median, compile excluded): the sun as a light, the
+    sky's diffuse irradiance at three spherical-harmonic orders, the glossy models, the mirror."""
+    from .._render.env_lighting import EnvLightingOptions, lighting_of
+    from .._render.shader import brdf_cos
+    from .._scene.environment import LatLongEnvironment, default_environment
+    from .validate import _time
+    rng = np.random.default_rng(5)
+    def unit(a):
+        return a / np.linalg.norm(a, axis=1, keepdims=True)
+    n_np = unit(rng.normal(size=(n, 3)) + [0, 0, 2])
+    v_np = unit(n_np + rng.normal(size=(n, 3)) * 0.3)
+    N = T.Array3(*(T.Float(n_np[:, c].astype(np.float32)) for c in range(3)))
+    V = T.Array3(*(T.Float(v_np[:, c].astype(np.float32)) for c in range(3)))
+    dr.make_opaque(N, V)
+    env = LatLongEnvironment(default_environment(), T=T)
+    rows = []
+
+    def add(what, fn):
+        first, med = _time(fn)
+        rows.append({"what": what, "n": n, "first_call_s": first, "median_s": med, "ns_per_point": med / n * 1e9})
+    light = lighting_of(env, EnvLightingOptions())
+    sun = light.suns[0]
+    add("sun (a directional light, Lambert + Blinn-Phong)",
+        lambda: brdf_cos(N, sun.direction, V, T.vec3((0.8, 0.5, 0.2)), 0.25, 50.0) * sun.irradiance)
+    for order in (2, 6, 8):
+        lit = lighting_of(env, EnvLightingOptions(sh_order=order))
+        add(f"sky diffuse, spherical harmonics to band {order}", lambda: lit.irradiance(N))
+    ids = dr.arange(T.UInt, n)
+    for glossy, M in (("prefiltered", 1), ("sampled", 8), ("quadrature", 16)):
+        lit = lighting_of(env, EnvLightingOptions(glossy=glossy, glossy_samples=M))
+        label = glossy if glossy == "prefiltered" else f"{glossy}, {M} directions"
+        add(f"sky glossy, {label}", lambda: lit.glossy(N, N, V, 0.25, 50.0, ids))
+    add("mirror lookup (full map)", lambda: env.eval(2.0 * dr.dot(N, V) * N - V))
+    return rows
+
+
 # --- 3. fitting -----------------------------------------------------------------------------------
 
 def fitting(T, quick):
@@ -308,6 +371,7 @@ def _markdown(res):
              + (f"{r['time_ratio_to_reach_recipe_best_error']:.3f} x the recipe's time |" if r["time_ratio_to_reach_recipe_best_error"] else "n/a |"),
              f"| the recipe reaching bumpfit's final error ({r['bumpfit_final_error']:.4f}) | {'yes' if r['recipe_reaches_bumpfit_final_error'] else 'never (it plateaus)'} |",
              f"| shader vs Mitsuba at equal image error | {res['forward_equal_error']} |",
+             f"| the same under environment light (embedded sky, glossy orange) | {res['environment_equal_error']} |",
              f"| shader throughput vs the measured FMA ceiling ({c['fma_gflops']:.1f} GFLOP/s) | {100 * th['fraction_of_fma_peak_forward']:.1f}% forward ({th['pixel_light_evals_per_s_forward'] / 1e6:.1f} M pixel-light evaluations/s; {th['pixel_light_evals_per_s_forward_backward'] / 1e6:.1f} M/s forward+backward) |",
              "", "| method | height RMSE / spread | normal MAE (deg) | seconds | iterations |", "|---|---|---|---|---|"]
     for name, s in res["fit_summary"].items():
@@ -316,6 +380,7 @@ def _markdown(res):
         lines[-1] += f" {s['seconds']:.1f} | {s['iterations']} |"
     lines += ["", "| per-point cost (ns, median, compile excluded) | |", "|---|---|"]
     lines += [f"| {r['what']} | {r['ns_per_normal']:.2f} |" for r in res["normal_models"]]
+    lines += [f"| {r['what']} | {r['ns_per_point']:.2f} |" for r in res["environment_terms"]]
     lines += ["", "Derivative schemes, mean normal error against the analytic derivative (deg; sine of k waves on a "
               "64 x 128 grid, amplitude 0.01): " + "; ".join(f"{r['scheme']} k={r['frequency']}: {r['mean_deg']:.3g}"
                                                            for r in res["scheme_errors"]) + "."]
@@ -323,10 +388,10 @@ def _markdown(res):
     return "\n".join(lines) + "\n"
 
 
-def _equal_error(fwd_rows):
+def _equal_error(fwd_rows, shader_name="shader", mitsuba_name="mitsuba plugin (tangent)"):
     """Time ratio shader : Mitsuba plugin at the shader's best error (interpolated on Mitsuba's curve)."""
-    sh = [r for r in fwd_rows if r["method"] == "shader"]
-    mi_rows = sorted([r for r in fwd_rows if r["method"].startswith("mitsuba plugin")], key=lambda r: r["median_s"])
+    sh = [r for r in fwd_rows if r["method"] == shader_name]
+    mi_rows = sorted([r for r in fwd_rows if r["method"] == mitsuba_name], key=lambda r: r["median_s"])
     best = min(sh, key=lambda r: r["rmse"])
     for a, b in zip(mi_rows, mi_rows[1:]):
         if a["rmse"] >= best["rmse"] >= b["rmse"]:
@@ -364,10 +429,15 @@ def run_bench(out, quick=False, progress=True):
     T = array_namespace()
     out = Path(out)
     res = {"date": time.strftime("%Y-%m-%d"), "quick": quick, "machine": _machine()}
-    steps = tqdm(total=5, desc="bench", disable=not progress)
+    steps = tqdm(total=6, desc="bench", disable=not progress)
     fwd_rows, ref_rms = forward(T, quick)
     res["forward"], res["forward_reference_rms"] = fwd_rows, ref_rms
     res["forward_equal_error"] = _equal_error(fwd_rows)
+    steps.update()
+    env_rows = environment_forward(T, quick)
+    res["environment_forward"] = env_rows
+    res["environment_equal_error"] = _equal_error(env_rows, "shader (environment)", "mitsuba plugin (environment)")
+    res["environment_terms"] = environment_term_costs(T, n=100_000 if quick else 1_000_000)
     steps.update()
     res["normal_models"] = time_models(T, n=200_000 if quick else 2_000_000)
     from .validate import sweep_schemes
@@ -387,6 +457,7 @@ def run_bench(out, quick=False, progress=True):
     write_json(out / "bench.json", res)
     write_csv(out / "forward.csv", fwd_rows)
     write_csv(out / "normal_models.csv", res["normal_models"])
+    write_csv(out / "environment.csv", res["environment_forward"] + res["environment_terms"])
     write_csv(out / "scaling.csv", scale_rows)
     write_csv(out / "fit.csv", [dict(method=k, **v) for k, v in summary.items()])
     _plots(out, fwd_rows, curves, scale_rows, exps)

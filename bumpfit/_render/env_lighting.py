@@ -1,0 +1,558 @@
+"""Deterministic image-based lighting: what an environment map delivers to a point of a convex
+surface with a perturbed normal n', as a path tracer with direct lighting sees it.
+
+The map is split once, on the host, into
+* **suns**: compact regions holding a large share of the map's power (a sun, a small lamp) are
+  taken out as directional lights: their irradiance vector sum(L - background) dOmega w gives
+  exact Lambert shading for any normal more than the source's radius above the horizon, and
+  the Blinn-Phong highlight of a point source; they are shaded like any other light (with the
+  base surface's attached shadow, which is how the sphere blocks them);
+* the **sky** (the rest, with the suns' texels filled from their surroundings), whose
+  - diffuse irradiance E(n') is the clamped-cosine convolution in spherical harmonics up to
+    band ``sh_order`` (band 2: Ramamoorthi and Hanrahan's 9 coefficients), a polynomial in n',
+    so its gradient is exact and cheap; the sky below the geometric tangent plane, which the
+    sphere itself blocks, is not removed from E (a lune of width equal to the bump's tilt:
+    measured in README);
+  - glossy reflection (normalised Blinn-Phong about n'), by default ``prefiltered``: the sky
+    convolved once with a normalised Phong lobe (cos^e'(R . w), e' = e / 4, the Blinn-Phong
+    lobe's width in directions at normal incidence), in spherical harmonics up to band 48, at
+    octave steps of e' and linear in log e' between them, read at the mirror direction R and
+    weighted by the lobe's directional albedo A(e, n' . v) (a table integrated once): exact for
+    a constant sky, smooth in n' and e, one trilinear lookup. The alternative ``quadrature``
+    averages ``glossy_samples`` half vectors drawn from the lobe (a rank-1 lattice shared by a
+    pixel's sub-samples) over a box-filtered sky: it follows the lobe's true shape at oblique
+    views and its horizon cut, but a sharp HDR sky needs many directions (README);
+* the **mirror** term kr env(reflect(-v, n')) reads the full map, suns included.
+
+Everything evaluated per point is Dr.Jit arithmetic and gathers, differentiable with respect to
+the normal (hence the height), albedo, ks, shininess and the environment's scale.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import astuple, dataclass
+
+import drjit as dr
+import numpy as np
+
+from .._base.errors import BumpfitError
+from .._scene.environment import LatLongEnvironment, latlong_directions, latlong_solid_angles
+from .._scene.scene import DirectionalLight
+
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+GLOSSY_MODELS = ("prefiltered", "sampled", "quadrature")
+PHONG_LEVELS = tuple(2.0 ** k for k in range(9))      # e' = 1 ... 256 (Blinn-Phong e = 4 ... 1024)
+PREFILTER_BAND = 48                                    # spherical-harmonic bands of the prefiltered sky
+PREFILTER_ROWS = 65                                    # the prefiltered maps: 65 x 128 texels
+
+
+@dataclass(frozen=True)
+class EnvLightingOptions:
+    sh_order: int = 6              # diffuse sky: spherical-harmonic bands 0..sh_order (2 = RH01's 9)
+    glossy: str = "sampled"        # the sky's glossy lobe: prefiltered | sampled | quadrature
+    glossy_samples: int = 8        # sampled, quadrature: directions per sample
+    read_blur: float = 2.0         # sampled: it reads the sky prefiltered at e' = read_blur * e
+    glossy_rows: int = 0           # quadrature: rows of the box-filtered sky it reads (0: 64)
+    pixel_shift: bool = False      # quadrature: shift the pattern per pixel (noise-like error) or not (smooth in n')
+    extract_suns: bool = True      # take compact bright regions out as directional lights
+    sun_share: float = 0.02        # ... holding at least this share of the map's power
+    sun_radius_deg: float = 6.0    # ... within this angle of their centre
+
+    def key(self):
+        return astuple(self)
+
+    def validate(self):
+        if not 0 <= self.sh_order <= 8:
+            raise BumpfitError(f"sh_order must be between 0 and 8, got {self.sh_order}")
+        if self.glossy_samples < 1:
+            raise BumpfitError("glossy_samples must be at least 1")
+        if self.glossy not in GLOSSY_MODELS:
+            raise BumpfitError(f"unknown glossy model {self.glossy!r}; choose from {', '.join(GLOSSY_MODELS)}")
+        return self
+
+
+# --- real spherical harmonics, written for numpy arrays and Dr.Jit arrays alike -----------------
+
+def sh_basis(x, y, z, order):
+    """Real orthonormal spherical harmonics Y_lm(x, y, z) for l <= order, in the order
+    (l, m) = (0, 0), (1, -1), (1, 0), (1, 1), (2, -2), ... Polynomials in the unit vector, so the
+    same code runs on numpy arrays and on Dr.Jit arrays (and differentiates)."""
+    # (x + i y)^m as (re, im) pairs
+    cs = [(1.0, 0.0)]
+    for m in range(1, order + 1):
+        re, im = cs[-1]
+        cs.append((re * x - im * y, re * y + im * x))
+    out = {}
+    for m in range(order + 1):
+        # P~_l^m(z) = P_l^m(z) / (1 - z^2)^(m/2), by the standard recurrence in l
+        pmm = (-1.0) ** m * math.prod(range(1, 2 * m, 2))
+        p_prev, p = None, pmm * (z * 0 + 1.0)
+        for l in range(m, order + 1):
+            if l == m + 1:
+                p_prev, p = p, z * (2 * m + 1) * pmm
+            elif l > m + 1:
+                p_prev, p = p, ((2 * l - 1) * z * p - (l + m - 1) * p_prev) / (l - m)
+            k = math.sqrt((2 * l + 1) / (4 * math.pi) * math.factorial(l - m) / math.factorial(l + m))
+            if m == 0:
+                out[(l, 0)] = k * p
+            else:
+                out[(l, m)] = math.sqrt(2) * k * p * cs[m][0]
+                out[(l, -m)] = math.sqrt(2) * k * p * cs[m][1]
+    return [out[(l, m)] for l in range(order + 1) for m in range(-l, l + 1)]
+
+
+def clamped_cosine_band(l: int) -> float:
+    """A_l of the clamped cosine max(cos, 0): E = sum_l A_l sum_m L_lm Y_lm (Ramamoorthi and
+    Hanrahan 2001, eq. 8): pi, 2 pi / 3, then 0 for odd l and
+    2 pi (-1)^(l/2 - 1) / ((l + 2)(l - 1)) * l! / (2^l ((l/2)!)^2) for even l."""
+    if l == 0:
+        return math.pi
+    if l == 1:
+        return 2 * math.pi / 3
+    if l % 2:
+        return 0.0
+    return 2 * math.pi * (-1) ** (l // 2 - 1) / ((l + 2) * (l - 1)) * math.factorial(l) / (
+        2 ** l * math.factorial(l // 2) ** 2)
+
+
+def sh_project(radiance, directions, solid_angles, order, chunk=4096):
+    """(n_coefficients, 3) coefficients of an (H, W, 3) map on its texel directions."""
+    d = directions.reshape(-1, 3)
+    w = radiance.reshape(-1, 3) * solid_angles.reshape(-1, 1)                 # P, 3
+    out = np.zeros(((order + 1) ** 2, 3))
+    for a in range(0, len(d), chunk):
+        basis = np.stack(sh_basis(d[a:a + chunk, 0], d[a:a + chunk, 1], d[a:a + chunk, 2], order), 0)   # K, chunk
+        out += basis @ w[a:a + chunk]
+    return out
+
+
+def latlong_sample_np(radiance, dirs):
+    """Bilinear lookup of an (H, W, 3) lat-long map (Mitsuba's layout) at (N, 3) directions."""
+    H, W = radiance.shape[:2]
+    d = dirs / np.linalg.norm(dirs, axis=-1, keepdims=True)
+    u = (np.arctan2(d[:, 0], -d[:, 2]) / (2 * np.pi)) % 1.0
+    v = np.arccos(np.clip(d[:, 1], -1, 1)) / np.pi
+    x, y = u * W - 0.5, v * (H - 1)
+    x0, y0 = np.floor(x).astype(int), np.minimum(np.floor(y).astype(int), H - 2)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    g = lambda i, j: radiance[i, j % W]
+    top = g(y0, x0) * (1 - fx) + g(y0, x0 + 1) * fx
+    bot = g(y0 + 1, x0) * (1 - fx) + g(y0 + 1, x0 + 1) * fx
+    return top * (1 - fy) + bot * fy
+
+
+def sh_project_exact(radiance, order, oversample=2):
+    """Coefficients up to ``order`` by a Gauss-Legendre rule in cos(theta) x uniform phi: exact
+    for band-limited maps (the texel rule is not, and leaks a constant map into high bands).
+    The rule has ``oversample`` times the nodes that degree needs, so a map's content above the
+    band aliases less into it; the map is box-filtered to the rule's resolution, then sampled."""
+    n_theta = oversample * (2 * order + 2)
+    mu, w = np.polynomial.legendre.leggauss(n_theta)
+    n_phi = 2 * n_theta
+    phi = 2 * np.pi * (np.arange(n_phi) + 0.5) / n_phi
+    st = np.sqrt(1 - mu * mu)
+    # directions in the map's convention: y up, phi measured from -z towards +x
+    d = np.stack(np.broadcast_arrays(st[:, None] * np.sin(phi)[None], mu[:, None], -st[:, None] * np.cos(phi)[None]), -1)
+    src = downsample_latlong(radiance, n_theta + 1) if radiance.shape[0] > n_theta + 1 else radiance
+    values = latlong_sample_np(src, d.reshape(-1, 3))
+    weights = np.repeat(w * (2 * np.pi / n_phi), n_phi)
+    out = np.zeros(((order + 1) ** 2, 3))
+    dd = d.reshape(-1, 3)
+    for a in range(0, len(dd), 4096):
+        basis = np.stack(sh_basis(dd[a:a + 4096, 0], dd[a:a + 4096, 1], dd[a:a + 4096, 2], order), 0)
+        out += basis @ (values[a:a + 4096] * weights[a:a + 4096, None])
+    return out
+
+
+def sh_reconstruct(coeffs, directions, order, chunk=4096):
+    """The map sum_lm c_lm Y_lm at (N, 3) directions, for (n_coefficients, C) coefficients."""
+    d = directions.reshape(-1, 3)
+    out = np.zeros((len(d), coeffs.shape[1]))
+    for a in range(0, len(d), chunk):
+        basis = np.stack(sh_basis(d[a:a + chunk, 0], d[a:a + chunk, 1], d[a:a + chunk, 2], order), 1)   # chunk, K
+        out[a:a + chunk] = basis @ coeffs
+    return out
+
+
+def phong_bands(order: int, exponents) -> np.ndarray:
+    """Funk-Hecke factors of normalised Phong lobes (e + 1) / 2pi max(mu, 0)^e, (order + 1,
+    len(exponents)): lambda_l = (e + 1) int_0^1 mu^e P_l(mu) d mu (1 for l = 0), by a 256-point
+    Gauss-Legendre rule on [0, 1] with P_l from Bonnet's recurrence."""
+    x, w = np.polynomial.legendre.leggauss(256)
+    mu, w = 0.5 * (x + 1), 0.5 * w
+    P = [np.ones_like(mu), mu]
+    for l in range(2, order + 1):
+        P.append(((2 * l - 1) * mu * P[-1] - (l - 1) * P[-2]) / l)
+    P = np.stack(P[:order + 1])                                             # L+1, n
+    e = np.asarray(exponents, float)
+    return (P * w) @ (mu[:, None] ** e[None]) * (e + 1)[None]
+
+
+_ALBEDO = {}
+
+
+def lobe_albedo_table():
+    """A(e, mu) = int (e + 8) / 8pi (n . h)^e (n . w)+ dw for a view at n . v = mu: the
+    normalised Blinn-Phong lobe's directional albedo (ks = 1), on a grid of log2 e in [0, 12]
+    (step 1/2) and mu in [0, 1] (step 1/32). Integrated over half vectors drawn from the lobe
+    (cos theta_h = u^(1 / (e + 1))) on a 256 x 256 grid: A = (e + 8) / (e + 1) E[(n . w)(v . h)]."""
+    if "table" not in _ALBEDO:
+        log_e = np.arange(0, 12.01, 0.5)
+        mus = np.linspace(0, 1, 33)
+        g = (np.arange(256) + 0.5) / 256
+        u1, u2 = np.meshgrid(g, g, indexing="ij")
+        table = np.zeros((len(log_e), len(mus)))
+        for a, le in enumerate(log_e):
+            e = 2.0 ** le
+            ch = u1.ravel() ** (1 / (e + 1))
+            sh = np.sqrt(np.clip(1 - ch * ch, 0, None))
+            ph = 2 * np.pi * u2.ravel()
+            h = np.stack([sh * np.cos(ph), sh * np.sin(ph), ch], -1)
+            for b, mu in enumerate(mus):
+                v = np.array([np.sqrt(max(1 - mu * mu, 0)), 0.0, mu])
+                vh = h @ v
+                w = 2 * vh[:, None] * h - v
+                nw = w[:, 2]
+                ok = (vh > 0) & (nw > 0) & (mu > 0)
+                table[a, b] = (e + 8) / (e + 1) * np.mean(np.where(ok, nw * vh, 0.0))
+        _ALBEDO["table"] = (log_e, mus, table)
+    return _ALBEDO["table"]
+
+
+# --- suns ----------------------------------------------------------------------------------------
+
+def _components(mask):
+    """Connected components (8-neighbour, wrapping in u) of an (H, W) bool mask: a label array."""
+    from scipy import ndimage
+    H, W = mask.shape
+    tiled = np.concatenate([mask, mask], axis=1)           # unwrap the seam by tiling once
+    lab, n = ndimage.label(tiled, structure=np.ones((3, 3), bool))
+    # merge labels that meet across the seam: column j and column j + W are the same texel
+    left, right = lab[:, :W], lab[:, W:]
+    parent = np.arange(n + 1)
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+    for a, b in zip(left[mask], right[mask]):
+        ra, rb = find(a), find(b)
+        if ra != rb:
+            parent[max(ra, rb)] = min(ra, rb)
+    roots = np.array([find(a) for a in range(n + 1)])
+    return roots[left]
+
+
+def extract_suns(radiance, directions, solid_angles, share, radius_deg):
+    """Split an (H, W, 3) map into compact bright sources and the rest.
+
+    A source is a connected region of texels brighter than 50x the map's median luminance (and
+    1% of its peak), holding at least ``share`` of the map's power and lying within
+    ``radius_deg`` of its power-weighted centre. Its texels are filled with the median of a
+    ring around it; what they held above that level becomes a directional light whose
+    irradiance vector is the sum of (L - fill) dOmega w. Returns ([(direction, rgb)], sky)."""
+    Y = radiance @ LUMINANCE
+    power = Y * solid_angles
+    total = float(power.sum())
+    if total <= 0:
+        return [], radiance
+    bright = (Y > 50 * max(float(np.median(Y)), 1e-12)) & (Y > 0.01 * float(Y.max()))
+    if not bright.any():
+        return [], radiance
+    labels = _components(bright)
+    sky = radiance.copy()
+    suns = []
+    from scipy import ndimage
+    for lab in np.unique(labels[bright]):
+        region = labels == lab
+        if power[region].sum() < share * total:
+            continue
+        w = directions[region]
+        centre = (w * power[region][:, None]).sum(0)
+        centre /= np.linalg.norm(centre)
+        if np.degrees(np.arccos(np.clip(w @ centre, -1, 1))).max() > radius_deg:
+            continue                     # a window or a bright wall, not a compact source
+        ring = ndimage.binary_dilation(region, np.ones((3, 3), bool), iterations=3) & ~region & ~bright
+        fill = np.median(radiance[ring], axis=0) if ring.any() else np.zeros(3)
+        # grow the region over the source's fringe (texels still well above the fill level)
+        fill_y = max(float(fill @ LUMINANCE), 1e-12)
+        for _ in range(8):
+            grown = ndimage.binary_dilation(region, np.ones((3, 3), bool)) & ~region & (Y > 4 * fill_y)
+            if not grown.any():
+                break
+            region = region | grown
+        w = directions[region]
+        excess = np.clip(radiance[region] - fill, 0, None) * solid_angles[region][:, None]    # P, 3
+        vec = (excess @ LUMINANCE)[:, None] * w
+        direction = vec.sum(0) / max(np.linalg.norm(vec.sum(0)), 1e-30)
+        irradiance = (excess * (w @ direction)[:, None]).sum(0)
+        sky[region] = fill
+        suns.append((direction, irradiance))
+    return suns, sky
+
+
+def downsample_latlong(radiance, rows):
+    """Box-filter an (H, W, 3) lat-long map (corner-aligned rows) to about ``rows`` rows,
+    weighting by solid angle, so bright features keep their power."""
+    H, W = radiance.shape[:2]
+    f = max(1, int(round((H - 1) / max(rows - 1, 1))))
+    if f == 1 or W % f:
+        return radiance
+    omega = latlong_solid_angles(H, W)
+    Hn = (H - 1) // f + 1
+    out = np.zeros((Hn, W // f, 3))
+    wsum = np.zeros((Hn, W // f))
+    # each source row goes to the nearest target row; columns in blocks of f
+    target = np.clip(np.round(np.arange(H) / f).astype(int), 0, Hn - 1)
+    blocks = (radiance * omega[..., None]).reshape(H, W // f, f, 3).sum(2)
+    wblocks = omega.reshape(H, W // f, f).sum(2)
+    np.add.at(out, target, blocks)
+    np.add.at(wsum, target, wblocks)
+    return out / np.maximum(wsum, 1e-30)[..., None]
+
+
+# --- the lighting object ------------------------------------------------------------------------
+
+def _opaque3(v, T):
+    a = T.Array3(*(float(c) for c in v))
+    dr.make_opaque(a)
+    return a
+
+
+class EnvironmentLighting:
+    """An environment's suns, diffuse sky and glossy sky, ready for the shader."""
+
+    DRJIT_STRUCT = {"sh": list, "suns": list, "glossy_sky": object, "prefiltered": object, "albedo_table": object}
+
+    def __init__(self, env, options: EnvLightingOptions):
+        options.validate()
+        self.env, self.options, self.T = env, options, env.T
+        radiance = np.asarray(env.radiance_np(), np.float64)
+        H, W = radiance.shape[:2]
+        dirs, omega = latlong_directions(H, W), latlong_solid_angles(H, W)
+        if options.extract_suns:
+            suns, sky = extract_suns(radiance, dirs, omega, options.sun_share, options.sun_radius_deg)
+        else:
+            suns, sky = [], radiance
+        R = env.rotation
+        self.sun_directions = [R @ d for d, _ in suns]            # world frame
+        self.sun_irradiance = [rgb for _, rgb in suns]              # unscaled
+        self.suns = [DirectionalLight(direction=_opaque3(d, self.T), irradiance=_opaque3(e, self.T))
+                     for d, e in zip(self.sun_directions, self.sun_irradiance)]
+        coeffs = sh_project(sky, dirs, omega, options.sh_order)
+        bands = [clamped_cosine_band(l) for l in range(options.sh_order + 1) for _ in range(2 * l + 1)]
+        self.irradiance_coefficients = coeffs * np.asarray(bands)[:, None]      # A_l L_lm, (K, 3)
+        self.sh_used = [k for k, a in enumerate(bands) if a != 0]              # odd bands > 1 vanish
+        self.sh = [_opaque3(self.irradiance_coefficients[k], self.T) for k in self.sh_used]
+        self.sky = sky
+        self._glossy = {}
+        self.glossy_sky = self.glossy_map(options.glossy_rows or 64) if options.glossy == "quadrature" else None
+        self.prefiltered = self.albedo_table = None
+        if options.glossy in ("prefiltered", "sampled"):
+            self._prefilter(sky)
+        self.power_share_of_suns = float(sum(e @ LUMINANCE for e in self.sun_irradiance)) / max(
+            float(((radiance @ LUMINANCE) * omega).sum()), 1e-30)
+
+    def _prefilter(self, sky):
+        """The sky convolved with normalised Phong lobes at PHONG_LEVELS, stacked (K, H, W, 3)."""
+        T, L = self.T, PREFILTER_BAND
+        coeffs = sh_project_exact(sky, L)                                          # (L+1)^2, 3
+        ls = np.concatenate([[l] * (2 * l + 1) for l in range(L + 1)])
+        out_dirs = latlong_directions(PREFILTER_ROWS, 2 * (PREFILTER_ROWS - 1))
+        lam = phong_bands(L, PHONG_LEVELS)[ls]                                  # K, levels
+        c = (coeffs[:, None, :] * lam[:, :, None]).reshape(len(ls), -1)          # K, levels * 3
+        maps = sh_reconstruct(c, out_dirs, L).reshape(*out_dirs.shape[:2], len(PHONG_LEVELS), 3)
+        stack = np.clip(np.moveaxis(maps, 2, 0), 0, None)   # truncation can ring below zero near dark regions
+        self.prefiltered_np = stack
+        self.prefiltered = T.Float(stack.astype(np.float64 if T.double else np.float32).ravel())
+        log_e, mus, table = lobe_albedo_table()
+        self.albedo_np = table
+        self.albedo_table = T.Float(table.astype(np.float64 if T.double else np.float32).ravel())
+        dr.make_opaque(self.prefiltered, self.albedo_table)
+
+    def glossy_map(self, rows):
+        if rows not in self._glossy:
+            self._glossy[rows] = LatLongEnvironment(downsample_latlong(self.sky, rows).astype(np.float32), T=self.T,
+                                                    to_world=self.env.rotation)
+        return self._glossy[rows]
+
+    def irradiance(self, n):
+        """Diffuse irradiance of the sky at world normals n (unscaled), clamped at zero."""
+        local = self.env.to_local(n)
+        basis = sh_basis(local.x, local.y, local.z, self.options.sh_order)
+        e = 0.0
+        for k, c in zip(self.sh_used, self.sh):
+            e = e + basis[k] * c
+        return dr.fmax(e, 0.0)
+
+    def glossy(self, n, n_geo, v, ks, shininess, pixel_id, sub_sample=0, samples_per_pixel=1, rows=None):
+        """Blinn-Phong reflection of the sky towards v (unscaled), by the chosen model."""
+        if self.options.glossy == "quadrature":
+            return self.glossy_quadrature(n, n_geo, v, ks, shininess, pixel_id, sub_sample, samples_per_pixel, rows)
+        if self.options.glossy == "sampled":
+            return self.glossy_sampled(n, n_geo, v, ks, shininess, sub_sample, samples_per_pixel)
+        return self.glossy_prefiltered(n, v, ks, shininess)
+
+    def _prefiltered_trilinear(self, w_local, log_e_prime):
+        T = self.T
+        level = dr.clip(log_e_prime, 0.0, len(PHONG_LEVELS) - 1.0)
+        k0 = dr.minimum(T.Int(dr.floor(level)), len(PHONG_LEVELS) - 2)
+        t = level - T.Float(k0)
+        return dr.lerp(self._prefiltered_at(w_local, k0), self._prefiltered_at(w_local, k0 + 1), t)
+
+    def glossy_sampled(self, n, n_geo, v, ks, shininess, sub_sample=0, samples_per_pixel=1):
+        """ks A(e, n . v) sum_j w_j P(w_j) / sum_j w_j: ``glossy_samples`` half vectors drawn
+        from the lobe itself (its true shape at oblique views and its cut at both tangent
+        planes), each reading the sky prefiltered at e' = read_blur e, a blur narrow against the
+        lobe (its width grows by about 1 / (8 read_blur)) that keeps few directions smooth."""
+        T, M, S = self.T, self.options.glossy_samples, int(samples_per_pixel)
+        t, b = _frame(n, T)
+        sub = T.Float(sub_sample) if isinstance(sub_sample, dr.ArrayBase) else float(sub_sample)
+        e = shininess
+        log_read = dr.log2(dr.fmax(e * self.options.read_blur, 1.0))
+        num, den = 0.0, 0.0
+        for j in range(M):
+            u1 = _frac((j + (sub + 0.5) / S) / M)
+            u2 = _frac((j * S + sub) * _GOLDEN + 0.5 / M)
+            cos_h = dr.power(dr.fmax(u1, 1e-7), 1.0 / (e + 1.0))
+            sin_h = dr.safe_sqrt(1.0 - cos_h * cos_h)
+            sp, cp = dr.sincos(2.0 * math.pi * u2)
+            h = (sin_h * cp) * t + (sin_h * sp) * b + cos_h * n
+            vh = dr.dot(v, h)
+            w = 2.0 * vh * h - v
+            nw = dr.dot(n, w)
+            weight = dr.select((vh > 0) & (nw > 0) & (dr.dot(n_geo, w) > 0), nw * vh, 0.0)
+            num = num + weight * self._prefiltered_trilinear(self.env.to_local(w), log_read)
+            den = den + weight
+        nv = dr.dot(n, v)
+        albedo = self._albedo(dr.log2(dr.fmax(e, 1.0)), dr.clip(nv, 0.0, 1.0))
+        return dr.select((nv > 0) & (den > 0), num * (albedo * ks) / dr.maximum(den, 1e-20), 0.0)
+
+    def glossy_prefiltered(self, n, v, ks, shininess):
+        """ks A(e, n . v) P_{e/4}(R): the lobe's albedo times the Phong-prefiltered sky at the
+        mirror direction, trilinear in (direction, log2 e')."""
+        T = self.T
+        nv = dr.dot(n, v)
+        R = self.env.to_local(2.0 * nv * n - v)
+        log_e = dr.log2(dr.fmax(shininess, 1.0))
+        albedo = self._albedo(log_e, dr.clip(nv, 0.0, 1.0))
+        # the Blinn-Phong lobe about R is e / 4 wide in the plane of incidence and e / (4 cos^2)
+        # across it: an isotropic lobe of the same solid angle has e' = e / (4 n . v)
+        level = dr.clip(log_e - 2.0 - dr.log2(dr.clip(nv, 0.05, 1.0)), 0.0, len(PHONG_LEVELS) - 1.0)
+        k0 = dr.minimum(T.Int(dr.floor(level)), len(PHONG_LEVELS) - 2)
+        t = level - T.Float(k0)
+        lo = self._prefiltered_at(R, k0)
+        hi = self._prefiltered_at(R, k0 + 1)
+        value = dr.lerp(lo, hi, t) * (albedo * ks)
+        return dr.select(nv > 0, value, 0.0)
+
+    def _albedo(self, log_e, mu):
+        T = self.T
+        log_es, mus, table = lobe_albedo_table()
+        x = dr.clip(log_e, 0.0, float(log_es[-1])) / 0.5
+        y = mu * (len(mus) - 1)
+        i0 = dr.minimum(T.Int(dr.floor(x)), len(log_es) - 2)
+        j0 = dr.minimum(T.Int(dr.floor(y)), len(mus) - 2)
+        fx, fy = x - T.Float(i0), y - T.Float(j0)
+        at = lambda i, j: dr.gather(T.Float, self.albedo_table, T.UInt(i * len(mus) + j))
+        return dr.lerp(dr.lerp(at(i0, j0), at(i0, j0 + 1), fy), dr.lerp(at(i0 + 1, j0), at(i0 + 1, j0 + 1), fy), fx)
+
+    def _prefiltered_at(self, w, level):
+        """Bilinear lookup of level ``level`` (Int) of the prefiltered stack at local directions w."""
+        T = self.T
+        H, W = PREFILTER_ROWS, 2 * (PREFILTER_ROWS - 1)
+        w = w * dr.rsqrt(dr.maximum(dr.squared_norm(w), 1e-30))
+        u = dr.atan2(w.x, -w.z) * (0.5 / math.pi)
+        u = u - dr.floor(u)
+        vv = dr.safe_acos(dr.clip(w.y, -1.0, 1.0)) / math.pi
+        x, y = u * W - 0.5, vv * (H - 1)
+        x0, y0 = dr.floor(x), dr.minimum(dr.floor(y), H - 2)
+        fx, fy = x - x0, y - y0
+        j0, i0 = T.Int(x0), T.Int(y0)
+        base = level * (H * W)
+
+        def fetch(i, j):
+            j = (j % W + W) % W
+            idx = T.UInt((base + i * W + j) * 3)
+            return T.Array3(*(dr.gather(T.Float, self.prefiltered, idx + c) for c in range(3)))
+        top = dr.lerp(fetch(i0, j0), fetch(i0, j0 + 1), fx)
+        bot = dr.lerp(fetch(i0 + 1, j0), fetch(i0 + 1, j0 + 1), fx)
+        return dr.lerp(top, bot, fy)
+
+    def glossy_quadrature(self, n, n_geo, v, ks, shininess, pixel_id, sub_sample=0, samples_per_pixel=1, rows=None):
+        """Blinn-Phong reflection of the sky towards v (unscaled): a quadrature of
+        ``glossy_samples`` half vectors drawn from the normalised lobe about n.
+
+        The pattern: a pixel's S sub-samples together use one rank-1 lattice of M x S points
+        (sub-sample s takes points j S + s: one in each of the M strata of the first
+        coordinate, Fibonacci in the second), shifted per pixel by a hash of its id, so a
+        pixel averages M x S well-spread directions and neighbouring pixels differ."""
+        T, M, S = self.T, self.options.glossy_samples, int(samples_per_pixel)
+        sky = self.glossy_map(rows) if rows else self.glossy_sky
+        t, b = _frame(n, T)
+        s1, s2 = _hash2(pixel_id, T) if self.options.pixel_shift else (0.0, 0.0)
+        sub = T.Float(sub_sample) if isinstance(sub_sample, dr.ArrayBase) else float(sub_sample)
+        e = shininess
+        total = 0.0
+        for j in range(M):
+            u1 = _frac((j + (sub + 0.5) / S) / M + s1)
+            u2 = _frac((j * S + sub) * _GOLDEN + s2)
+            cos_h = dr.power(dr.fmax(u1, 1e-7), 1.0 / (e + 1.0))
+            sin_h = dr.safe_sqrt(1.0 - cos_h * cos_h)
+            sp, cp = dr.sincos(2.0 * math.pi * u2)
+            h = (sin_h * cp) * t + (sin_h * sp) * b + cos_h * n
+            vh = dr.dot(v, h)
+            w = 2.0 * vh * h - v
+            nw = dr.dot(n, w)
+            ok = (vh > 0) & (nw > 0) & (dr.dot(n_geo, w) > 0)
+            total = total + dr.select(ok, nw * vh, 0.0) * sky.eval(w)
+        weight = ks * (e + 8.0) / (e + 1.0) / M
+        return dr.select(dr.dot(n, v) > 0, total * weight, 0.0)
+
+
+def lighting_of(env, options: EnvLightingOptions | None = None) -> EnvironmentLighting:
+    """The environment's lighting terms, computed once per map and options and kept on it."""
+    options = options or EnvLightingOptions()
+    cache = env.__dict__.setdefault("_lighting", {})
+    if options.key() not in cache:
+        cache[options.key()] = EnvironmentLighting(env, options)
+    return cache[options.key()]
+
+
+def glossy_rows_for(shininess: float, samples: int, source_rows: int) -> int:
+    """Rows of the prefiltered sky whose texels match the quadrature's spacing: the lobe in
+    directions is about 2 / sqrt(e + 1) radians wide, split by sqrt(M) samples."""
+    spacing = 2.0 / math.sqrt(shininess + 1.0) / math.sqrt(samples)
+    rows = int(2 ** math.ceil(math.log2(max(math.pi / spacing, 8)))) + 1
+    return min(rows, source_rows)
+
+
+def _frac(x):
+    return x - dr.floor(x)
+
+
+_GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
+
+
+def _hash2(pixel_id, T):
+    """Two numbers in [0, 1) from a pixel's id (a 32-bit integer mix): the per-pixel shift of
+    the quadrature pattern, so neighbouring pixels use different directions."""
+    x = T.UInt(pixel_id) * 0x9E3779B1 + 0x7F4A7C15
+    x = (x ^ (x >> 16)) * 0x85EBCA6B
+    x = (x ^ (x >> 13)) * 0xC2B2AE35
+    x = x ^ (x >> 16)
+    y = (x ^ 0x5BD1E995) * 0x27D4EB2F
+    y = y ^ (y >> 15)
+    return T.Float(x >> 8) * (1.0 / 16777216.0), T.Float(y >> 8) * (1.0 / 16777216.0)
+
+
+def _frame(n, T):
+    """Two unit tangents completing n to an orthonormal frame (Duff et al. 2017, branch-free)."""
+    sign = dr.select(n.z >= 0, 1.0, -1.0)
+    a = -1.0 / (sign + n.z)
+    b = n.x * n.y * a
+    t = T.Array3(1.0 + sign * n.x * n.x * a, sign * b, -sign * n.x)
+    s = T.Array3(b, sign + n.y * n.y * a, -n.y)
+    return t, s

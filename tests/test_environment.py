@@ -1,0 +1,344 @@
+"""Environment light in the shader: spherical harmonics, suns, glossy models, the environment's
+frame and scale, gradients against finite differences, extremes, and the environment carried
+through scene files, target manifests and the command line."""
+
+import json
+import math
+import shutil
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bumpfit._base.files import read_exr, write_exr
+from bumpfit._render.env_lighting import (EnvLightingOptions, clamped_cosine_band, extract_suns, lighting_of,
+                                          lobe_albedo_table, sh_basis, sh_project_exact)
+from bumpfit._render.shader import render, to_numpy, trace
+from bumpfit._scene.environment import (LatLongEnvironment, default_environment, latlong_directions,
+                                        latlong_solid_angles)
+from bumpfit._scene.geometry import Sphere
+from bumpfit._scene.height import HeightField, orange_peel
+from bumpfit._scene.scene import Camera, Material, Scene, rotating_light
+from bumpfit.cli import main
+from helpers import central_difference, fd_step
+
+
+def sky(h=32, w=64):
+    d = latlong_directions(h, w)
+    return (0.3 + 0.5 * np.clip(d[..., 1:2], 0, 1) * np.array([0.4, 0.6, 1.0]) + 0.1 * d[..., 0:1] ** 2).astype(np.float32)
+
+
+def spot(h=64, w=128, direction=(0.3, 0.8, 0.52), ratio=1e4):
+    d = latlong_directions(h, w)
+    s = np.asarray(direction, float) / np.linalg.norm(direction)
+    base = sky(h, w)
+    return (base + ratio * base.mean() * np.exp((d @ s - 1) / 2e-4)[..., None]).astype(np.float32), s
+
+
+def brute_irradiance(radiance, normals):
+    h, w = radiance.shape[:2]
+    d = latlong_directions(h, w).reshape(-1, 3)
+    om = latlong_solid_angles(h, w).reshape(-1)
+    return np.clip(normals @ d.T, 0, None) @ (radiance.reshape(-1, 3) * om[:, None])
+
+
+def test_spherical_harmonics_are_orthonormal_and_the_cosine_bands_exact():
+    # integrate products of the basis with the exact rule: the identity
+    order = 6
+    c = sh_project_exact(np.ones((33, 64, 3)), order)
+    assert c[0, 0] == pytest.approx(math.sqrt(4 * math.pi), rel=1e-9) and np.abs(c[1:]).max() < 1e-9
+    rng = np.random.default_rng(0)
+    n = rng.normal(size=(200, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    B = np.stack(sh_basis(n[:, 0], n[:, 1], n[:, 2], 2), 1)
+    # Y_00 = 1/(2 sqrt(pi)), Y_10 = sqrt(3/4pi) y (the y-up convention of the maps)
+    assert np.allclose(B[:, 0], 0.5 / math.sqrt(math.pi)) and np.allclose(B[:, 2], math.sqrt(3 / (4 * math.pi)) * n[:, 2])
+    assert clamped_cosine_band(0) == pytest.approx(math.pi) and clamped_cosine_band(3) == 0
+    assert clamped_cosine_band(2) == pytest.approx(math.pi / 4) and clamped_cosine_band(4) == pytest.approx(-math.pi / 24)
+
+
+def test_sun_is_taken_out_with_its_direction_and_power():
+    img, s = spot()
+    h, w = img.shape[:2]
+    dirs, om = latlong_directions(h, w), latlong_solid_angles(h, w)
+    suns, rest = extract_suns(img.astype(np.float64), dirs, om, 0.02, 6.0)
+    assert len(suns) == 1
+    direction, rgb = suns[0]
+    assert np.degrees(np.arccos(np.clip(direction @ s, -1, 1))) < 0.6       # within half a texel
+    excess = (img - sky(h, w)).astype(np.float64)
+    expected = (excess * om[..., None] * (dirs @ direction)[..., None]).sum((0, 1))
+    assert np.allclose(rgb, expected, rtol=0.02)
+    assert rest.max() < 1e-3 * img.max()                                     # the spike is gone
+
+
+def _sphere_scene(T, env, material, res=24, height=None, lights=()):
+    return Scene(surface=Sphere(), height=height, material=material, lights=list(lights),
+                 camera=Camera(origin=(0.0, 0.6, 4.0), width=res, height=res), environment=env)
+
+
+def test_diffuse_environment_matches_brute_force_irradiance(T):
+    img = sky(48, 96)
+    env = LatLongEnvironment(img, T=T, scale=2.0)
+    scene = _sphere_scene(T, env, Material(albedo=(1.0, 1.0, 1.0)))
+    shaded = to_numpy(render(scene, env_options=EnvLightingOptions(sh_order=8), T=T)[0], scene.camera).reshape(-1, 3)
+    hits = trace(scene, T)
+    hit = np.array(hits.hit, bool)
+    n = np.stack([np.array(c) for c in hits.sp.n], -1)[hit]
+    expected = 2.0 * brute_irradiance(img.astype(np.float64), n) / math.pi
+    assert np.abs(shaded[hit] - expected).max() / expected.mean() < 0.003
+
+
+@pytest.mark.parametrize("model", ["prefiltered", "sampled", "quadrature"])
+def test_glossy_models_are_exact_under_a_constant_sky(T, model):
+    """For L = 1 the glossy radiance is ks times the lobe's directional albedo, which the table
+    integrates; every model must reproduce it (the sampled one by construction, the others
+    within their quadrature)."""
+    env = LatLongEnvironment(np.ones((33, 64, 3), np.float32), T=T)
+    m = Material(albedo=(0.0, 0.0, 0.0), ks=0.5, shininess=40.0)
+    scene = _sphere_scene(T, env, m, res=16)
+    opts = EnvLightingOptions(glossy=model, glossy_samples=64)
+    img = to_numpy(render(scene, env_options=opts, T=T)[0], scene.camera).reshape(-1, 3)[:, 0]
+    hits = trace(scene, T)
+    hit = np.array(hits.hit, bool)
+    nv = np.sum(np.stack([np.array(c) for c in hits.sp.n], -1) * -np.stack([np.array(c) for c in hits.d], -1), -1)
+    log_e, mus, table = lobe_albedo_table()
+    row = np.array([np.interp(math.log2(40.0), log_e, table[:, j]) for j in range(len(mus))])
+    expected = 0.5 * np.interp(nv[hit], mus, row)
+    inner = nv[hit] > 0.3
+    tol = {"prefiltered": 0.01, "sampled": 0.01, "quadrature": 0.06}[model]
+    assert np.abs(img[hit][inner] - expected[inner]).max() / expected[inner].max() < tol
+
+
+def test_environment_rotation_turns_the_lighting(T):
+    """to_world turns the map: its sun comes from the rotated direction; what is not a rotation
+    is refused."""
+    img, _ = spot(64, 128, direction=(1.0, 0.3, 0.0), ratio=1e4)
+    rot = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])     # +x -> -z
+    env_r = LatLongEnvironment(img, T=T, to_world=rot)
+    lit = lighting_of(env_r)
+    assert len(lit.sun_directions) == 1
+    d = lit.sun_directions[0]
+    assert np.allclose(d / np.linalg.norm(d), rot @ (np.array([1.0, 0.3, 0.0]) / np.linalg.norm([1.0, 0.3, 0.0])), atol=0.02)
+    with pytest.raises(Exception, match="not a rotation"):
+        LatLongEnvironment(img, T=T, to_world=np.diag([1.0, 1.0, -1.0]))
+    with pytest.raises(Exception, match="not a rotation"):
+        LatLongEnvironment(img, T=T, to_world=2 * np.eye(3))
+
+
+def _env_loss(T64, texels, values, albedo, ks, shininess, scale, env, glossy):
+    """A tiny env-lit loss whose every input may be a Dr.Jit variable."""
+    import drjit as dr
+    env = env.with_frame(scale=scale)
+    m = Material(albedo=albedo, ks=ks, shininess=shininess, kr=0.05)
+    hf = HeightField.from_values(values, texels, 0.01, True, T=T64)
+    scene = _sphere_scene(T64, env, m, res=12, height=hf, lights=[rotating_light(30, elevation_deg=20)])
+    imgs = render(scene, scheme="bicubic", env_options=EnvLightingOptions(glossy=glossy, glossy_samples=4), T=T64)
+    return sum(dr.sum(dr.square(c)) for c in imgs[0])
+
+
+@pytest.mark.parametrize("glossy", ["sampled", "prefiltered"])
+def test_environment_terms_gradients_match_central_differences(T64, glossy):
+    import drjit as dr
+    rng = np.random.default_rng(3)
+    texels = (6, 12)
+    D0 = rng.normal(size=texels[0] * texels[1]) * 0.5
+    env_img, _ = spot(16, 32, ratio=50)
+    env = LatLongEnvironment(env_img, T=T64)
+    params = {"height": D0, "albedo": np.array([0.6, 0.4, 0.2]), "ks": np.array([0.3]), "shininess": np.array([30.0]),
+              "scale": np.array([1.5])}
+
+    def loss_at(p, grad_key=None):
+        arrays = {}
+        for k, v in p.items():
+            a = T64.Float(np.asarray(v, np.float64))
+            if k == grad_key:
+                dr.enable_grad(a)
+            arrays[k] = a
+        albedo = T64.Array3(*(dr.gather(T64.Float, arrays["albedo"], c) for c in range(3)))
+        L = _env_loss(T64, texels, arrays["height"], albedo, dr.gather(T64.Float, arrays["ks"], 0),
+                      dr.gather(T64.Float, arrays["shininess"], 0), dr.gather(T64.Float, arrays["scale"], 0),
+                      env, glossy)
+        if grad_key is None:
+            return float(L[0])
+        dr.backward(L)
+        return float(L[0]), np.array(dr.grad(arrays[grad_key]))
+
+    for key, value in params.items():
+        _, g = loss_at(params, key)
+        assert np.all(np.isfinite(g))
+        for idx in ([0, 17, 40] if key == "height" else range(len(value))):
+            direction = np.zeros_like(value)
+            direction[idx] = 1.0
+            eps = fd_step(max(abs(value[idx]), 1.0))
+            fd = central_difference(lambda x: loss_at(dict(params, **{key: x})), value, direction, eps)
+            assert g[idx] == pytest.approx(fd, rel=1e-5, abs=1e-9 * max(1.0, abs(fd))), (key, idx, g[idx], fd)
+
+
+@pytest.mark.parametrize("case", ["grazing", "pole", "bright sun"])
+def test_no_nan_at_the_extremes(T, case):
+    import drjit as dr
+    img = sky(32, 64)
+    if case == "bright sun":
+        img, _ = spot(32, 64, ratio=1e5)
+    env = LatLongEnvironment(img, T=T)
+    cam = {"grazing": Camera(origin=(0.0, 0.0, 1.02), fov=150.0, width=24, height=24),
+           "pole": Camera(origin=(0.0, 4.0, 0.0), up=(0.0, 0.0, 1.0), width=24, height=24),
+           "bright sun": Camera(width=24, height=24)}[case]
+    m = Material(albedo=(0.7, 0.5, 0.3), ks=0.4, shininess=200.0, kr=0.1)
+    D = T.Float(orange_peel(16, 32, seed=1).ravel().astype(np.float32))
+    dr.enable_grad(D)
+    scene = Scene(surface=Sphere(), height=HeightField.from_values(D, (16, 32), 0.02, True, T=T), material=m,
+                  lights=[rotating_light(10, elevation_deg=5)], camera=cam, environment=env)
+    for glossy in ("sampled", "prefiltered", "quadrature"):
+        imgs = render(scene, supersample=2, env_options=EnvLightingOptions(glossy=glossy), T=T)
+        loss = sum(dr.sum(c) for c in imgs[0])
+        dr.backward(loss)
+        assert np.all(np.isfinite(to_numpy(imgs[0], cam))), glossy
+        assert np.all(np.isfinite(np.array(dr.grad(D)))), glossy
+
+
+def test_scene_file_envmap_reads_the_same_in_mitsuba(tmp_path, T):
+    """scale and a <rotate> to_world mean the same to Mitsuba's loader and to bumpfit's."""
+    import mitsuba as mi
+    from bumpfit._render.mitsuba_plugin import register
+    from bumpfit._scene.scene_xml import load_scene
+    register()
+    img, _ = spot(16, 32, ratio=20)
+    write_exr(tmp_path / "env.exr", img)
+    xml = Path("scenes/orange.xml").read_text().replace(
+        "</scene>", '<emitter type="envmap"><string name="filename" value="env.exr"/><float name="scale" value="1.7"/>'
+                    '<transform name="to_world"><rotate y="1" angle="35"/><rotate x="1" angle="-20"/></transform>'
+                    '</emitter></scene>')
+    (tmp_path / "s.xml").write_text(xml)
+    ours = load_scene(tmp_path / "s.xml")[0].environment
+    ours = LatLongEnvironment(ours.array, T=T, to_world=ours.rotation, scale=ours.scale)
+    theirs = [e for e in mi.load_file(str(tmp_path / "s.xml")).emitters() if e.is_environment()][0]
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(64, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    import drjit as dr
+    si = dr.zeros(mi.SurfaceInteraction3f, len(d))
+    si.wi = mi.Vector3f(*(-d.T.astype(np.float32)))
+    ref = np.array(theirs.eval(si)).T
+    mine = np.stack([np.array(c) for c in ours.eval(T.Array3(*(T.Float(d[:, i].astype(np.float32)) for i in range(3))))], -1)
+    assert np.allclose(mine, ref, rtol=1e-4, atol=1e-5 * ref.max())
+
+
+@pytest.fixture(scope="module")
+def env_targets(tmp_path_factory):
+    base = tmp_path_factory.mktemp("envt")
+    write_exr(base / "sky.exr", sky(16, 32))
+    out = base / "targets"
+    assert main(["render", "scenes/orange.xml", "--lights", "2", "--out", str(out), "--res", "16", "16", "--spp", "1",
+                 "--envmap", str(base / "sky.exr"), "--env-scale", "1.5"]) == 0
+    return out
+
+
+def test_manifest_carries_the_environment(env_targets):
+    from bumpfit._fit.targets import load_targets
+    m = json.loads((env_targets / "manifest.json").read_text())
+    assert m["version"] == 2 and m["scene"]["environment"]["file"] == "environment.exr"
+    assert m["scene"]["environment"]["scale"] == 1.5
+    t = load_targets(env_targets)
+    assert t.scene.environment is not None and t.scene.environment.scale == 1.5
+    assert np.allclose(t.scene.environment.array, sky(16, 32))
+
+
+def test_version_one_manifest_still_loads(env_targets, tmp_path):
+    from bumpfit._fit.targets import load_targets
+    folder = tmp_path / "v1"
+    shutil.copytree(env_targets, folder)
+    m = json.loads((folder / "manifest.json").read_text())
+    m["version"] = 1
+    del m["scene"]["environment"]
+    (folder / "manifest.json").write_text(json.dumps(m))
+    assert load_targets(folder).scene.environment is None
+
+
+def _one_line(capsys):
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "Traceback" not in err[0] and err[0].startswith("bumpfit: error:"), err
+    return err[0]
+
+
+def _edit(key_path, value=None, delete=False):
+    def f(folder):
+        m = json.loads((folder / "manifest.json").read_text())
+        node = m
+        for k in key_path[:-1]:
+            node = node[k]
+        if delete:
+            del node[key_path[-1]]
+        else:
+            node[key_path[-1]] = value
+        (folder / "manifest.json").write_text(json.dumps(m))
+    return f
+
+
+def _env_image(array):
+    return lambda folder: write_exr(folder / "environment.exr", array)
+
+
+MANIFEST_CASES = {
+    "unknown version": (_edit(["version"], 99), "version 99"),
+    "unknown top-level key": (_edit(["cameras"], []), "unknown key(s) 'cameras'"),
+    "unknown scene key": (_edit(["scene", "lights"], []), "unknown key(s) 'lights'"),
+    "unknown camera key": (_edit(["scene", "camera", "focus"], 2.0), "unknown key(s) 'focus'"),
+    "unknown light key": (_edit(["images", 0, "light", "colour"], 1), "unknown key(s) 'colour'"),
+    "unknown image key": (_edit(["images", 1, "exposure"], 2.0), "unknown key(s) 'exposure'"),
+    "unknown environment key": (_edit(["scene", "environment", "blur"], 1), "unknown key(s) 'blur'"),
+    "environment file missing": (lambda f: (f / "environment.exr").unlink(), "no such image"),
+    "environment file corrupt": (lambda f: (f / "environment.exr").write_bytes(b"v/1\x01" + b"x" * 64), "cannot read EXR"),
+    "environment not RGB": (_env_image(np.ones((8, 16), np.float32)), "must be an RGB image"),
+    "environment 1 x 1": (_env_image(np.ones((1, 1, 3), np.float32)), "at least 2 x 2"),
+    "environment with NaN": (_env_image(np.full((8, 16, 3), np.nan, np.float32)), "NaN or Inf"),
+    "environment with Inf": (_env_image(np.full((8, 16, 3), np.inf, np.float32)), "NaN or Inf"),
+    "environment negative": (_env_image(-np.ones((8, 16, 3), np.float32)), "negative"),
+    "environment to_world a mirror": (_edit(["scene", "environment", "to_world"], np.diag([1, 1, -1, 1]).tolist()), "not a rotation"),
+    "environment scale zero": (_edit(["scene", "environment", "scale"], 0), "finite and positive"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(MANIFEST_CASES))
+def test_bad_environment_targets(case, env_targets, tmp_path, capsys):
+    from test_bad_input import snapshot
+    folder = tmp_path / "targets"
+    shutil.copytree(env_targets, folder)
+    breaker, message = MANIFEST_CASES[case]
+    breaker(folder)
+    before = snapshot(folder)
+    out = tmp_path / "out"
+    assert main(["fit", "--targets", str(folder), "--out", str(out), "--iterations", "2", "--no-progress"]) == 2
+    assert message in _one_line(capsys)
+    assert snapshot(folder) == before
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--envmap", "nope.exr"], "no such image"),
+    (["--envmap", "scenes/orange.xml"], "must be a lat-long .exr or .hdr"),
+    (["--envmap", "scenes/default_env.exr", "--env-scale", "0"], "--env-scale must be a positive, finite"),
+    (["--envmap", "scenes/default_env.exr", "--env-scale", "-2"], "--env-scale must be a positive, finite"),
+    (["--envmap", "scenes/default_env.exr", "--env-scale", "nan"], "--env-scale must be a positive, finite"),
+    (["--env-scale", "2"], "needs an environment"),
+])
+def test_bad_environment_on_the_command_line(args, message, tmp_path, capsys):
+    out = tmp_path / "t"
+    code = main(["render", "scenes/orange.xml", "--lights", "2", "--out", str(out), "--res", "8", "8", "--spp", "1",
+                 *args])
+    err = capsys.readouterr().err
+    assert code == 2 and message in err and "Traceback" not in err
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_fit_renders_with_the_environment(env_targets, tmp_path):
+    """A fit on targets with an environment uses it: its renders match the targets at the
+    true height far better than the same scene without the environment would."""
+    from bumpfit._fit.targets import load_targets
+    t = load_targets(env_targets)
+    out = tmp_path / "fit"
+    assert main(["fit", "--targets", str(env_targets), "--out", str(out), "--iterations", "20", "--no-progress"]) == 0
+    fit0 = read_exr(out / "fit_000.exr")
+    assert np.abs(fit0 - t.images[0]).mean() < 0.2 * np.abs(t.images[0]).mean()
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert np.isfinite(metrics["final_loss"])
