@@ -23,7 +23,12 @@ def add_fit_options(p, positive_int, finite_float, iterations):
     p.add_argument("--lr", type=finite_float, default=d.lr, help=f"Adam step in units of the height scale (default {d.lr})")
     p.add_argument("--smoothness", type=finite_float, default=d.smoothness,
                    help=f"weight of the smoothness prior on D (default {d.smoothness})")
+    p.add_argument("--ridge", type=finite_float, default=d.ridge,
+                   help=f"weight of mean(D^2), pulling the height towards the base surface (default {d.ridge})")
     p.add_argument("--loss", choices=("l2", "l1", "huber"), default=d.loss, help="image loss (default l2)")
+    p.add_argument("--shared-weight", type=finite_float, default=d.shared_weight, metavar="W",
+                   help="weight of the residual a view's images share (the environment's light): 1 fits images as they "
+                        f"are, 0 only what the moving light changes (default {d.shared_weight})")
     p.add_argument("--backend", choices=("shader", "mitsuba"), default=d.backend,
                    help="shader: deterministic, fast (default); mitsuba: for targets with shadows or environment light")
     p.add_argument("--normal-model", choices=("exact", "tangent", "lecture"), default=None,
@@ -36,19 +41,28 @@ def add_fit_options(p, positive_int, finite_float, iterations):
     p.add_argument("--levels", type=positive_int, default=d.levels,
                    help=f"pyramid levels of the height parametrisation; 1 = plain texels (default {d.levels})")
     p.add_argument("--spp", type=positive_int, default=d.spp, help="Mitsuba backend samples per pixel")
+    p.add_argument("--supersample", type=positive_int, default=d.supersample, metavar="N",
+                   help=f"shader: N x N samples per pixel, as the targets' pixels average their area (default {d.supersample})")
+    p.add_argument("--env-glossy", choices=("prefiltered", "sampled", "quadrature"), default=d.env.glossy,
+                   help=f"how the shader integrates the environment's glossy reflection (default {d.env.glossy}; README)")
+    p.add_argument("--env-samples", type=positive_int, default=d.env.glossy_samples,
+                   help=f"sampled / quadrature: directions per sample (default {d.env.glossy_samples})")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--checkpoint-every", type=positive_int, default=d.checkpoint_every,
                    help=f"iterations between checkpoints (default {d.checkpoint_every})")
 
 
 def config_from_args(args, height_shape, normal_model, scheme):
+    from dataclasses import replace
     from ._fit.config import FitConfig, parse_schedule
     H, W = height_shape
     schedule = parse_schedule(args.schedule) if args.schedule else ((H, W),)
     return FitConfig(optimizer=args.optimizer, iterations=args.iterations, schedule=schedule, lr=args.lr,
-                     smoothness=args.smoothness, loss=args.loss, backend=args.backend,
+                     smoothness=args.smoothness, ridge=args.ridge, loss=args.loss, shared_weight=args.shared_weight, backend=args.backend,
                      normal_model=args.normal_model or normal_model, scheme=args.scheme or scheme,
-                     spp=args.spp, checkpoint_every=args.checkpoint_every, levels=args.levels,
-                     fit_albedo=args.fit_albedo, fit_specular=args.fit_specular).validate()
+                     spp=args.spp, supersample=args.supersample, checkpoint_every=args.checkpoint_every, levels=args.levels,
+                     fit_albedo=args.fit_albedo, fit_specular=args.fit_specular,
+                     env=replace(FitConfig().env, glossy=args.env_glossy, glossy_samples=args.env_samples)).validate()
 
 
 @contextlib.contextmanager
@@ -99,7 +113,7 @@ def cmd_fit(args):
         targets = replace(targets, scene=replace(targets.scene, surface=scene.surface, material=scene.material,
                                                  camera=cam, environment=scene.environment))
     cfg = config_from_args(args, targets.height_shape, targets.normal_model, targets.scheme)
-    result, written = run_fit(targets, cfg, out, args.resume)
+    result, written = run_fit(targets, cfg, out, args.resume, progress=not args.no_progress)
     _summary(result.metrics, out, written)
 
 

@@ -7,6 +7,7 @@ import json
 from dataclasses import asdict, dataclass, field
 
 from .._base.errors import BumpfitError
+from .._render.env_lighting import EnvLightingOptions
 from .observe import ObservePolicy
 
 
@@ -27,7 +28,9 @@ class FitConfig:
     fit_specular: bool = False            # recover ks and the shininess jointly
     levels: int = 5                       # pyramid levels of the height parametrisation (1: plain texels)
     smoothness: float = 1e-6
+    ridge: float = 0.0                    # weight of mean(D^2): pulls the height towards the base surface
     loss: str = "l2"
+    shared_weight: float = 0.1            # weight of the residual the images of a view share (see ShaderProblem.residuals)
     huber_delta: float = 0.01
     normal_model: str = "tangent"
     scheme: str = "bilinear"
@@ -36,6 +39,7 @@ class FitConfig:
     spp: int = 4                          # Mitsuba backend samples per pixel
     checkpoint_every: int = 25
     observe: ObservePolicy = field(default_factory=ObservePolicy)
+    env: EnvLightingOptions = field(default_factory=EnvLightingOptions)   # how the environment's light is modelled
 
     def validate(self):
         if self.optimizer not in OPTIMIZERS:
@@ -56,6 +60,7 @@ class FitConfig:
             raise BumpfitError("the resolution schedule needs positive H x W entries")
         if self.smoothness < 0 or (self.optimizer == "adam" and not self.lr > 0):
             raise BumpfitError("smoothness must be >= 0 and lr > 0")
+        self.env.validate()
         return self
 
     def fingerprint(self) -> str:

@@ -4,6 +4,8 @@ problem and the Mitsuba problem build on this module, so neither imports the oth
 
 from __future__ import annotations
 
+import gc
+
 import drjit as dr
 import numpy as np
 
@@ -49,4 +51,19 @@ def gradient_function(objective, freeze: bool):
         loss = objective(variables, context)
         dr.backward(loss)
         return dr.detach(loss), {k: dr.grad(v) for k, v in variables.items()}
-    return dr.freeze(value_and_grads) if freeze else value_and_grads
+    if not freeze:
+        return value_and_grads
+    frozen = dr.freeze(value_and_grads)
+    gc.collect()            # free what earlier recordings and problems left behind, now
+
+    def without_gc(variables, context):
+        # Python's collector freeing Dr.Jit variables while a recording is being made aborted the
+        # process (seen in the test suite, once in a few runs): keep it out of the frozen call
+        enabled = gc.isenabled()
+        gc.disable()
+        try:
+            return frozen(variables, context)
+        finally:
+            if enabled:
+                gc.enable()
+    return without_gc

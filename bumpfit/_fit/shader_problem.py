@@ -16,6 +16,7 @@ from dataclasses import dataclass, replace
 import drjit as dr
 import numpy as np
 
+from .._render.env_lighting import lighting_of
 from .._render.shader import Hits, environment_term, render, shade, shade_normals, to_numpy, trace
 from .._scene.geometry import SurfacePoint
 from .._scene.height import HeightField
@@ -40,17 +41,16 @@ def device_light(light, T):
 
 
 def whole_pixels(hits, camera, T):
-    """(H, W) bool: pixels whose sub-samples all hit the surface or all miss it. Silhouette
-    pixels, part surface and part background, depend on how the target was antialiased, which
-    the model does not know. With one sample per pixel the neighbours decide instead."""
+    """(H, W) bool: pixels wholly on the surface or wholly off it. Silhouette pixels, part
+    surface and part background, depend on how the target was antialiased, which the model does
+    not know; a pixel whose sub-samples all agree may still be cut by the silhouette between
+    them, so its four neighbours must agree with it too."""
     n = hits.supersample ** 2
     hit = np.array(hits.hit, dtype=bool).reshape(camera.height * camera.width, n)
     coverage = hit.mean(1).reshape(camera.height, camera.width)
-    if n > 1:
-        return (coverage == 0) | (coverage == 1)
     pad = np.pad(coverage, 1, mode="edge")
     nb = np.stack([pad[1:-1, :-2], pad[1:-1, 2:], pad[:-2, 1:-1], pad[2:, 1:-1], coverage])
-    return nb.min(0) == nb.max(0)
+    return (nb.min(0) == nb.max(0)) & ((coverage == 0) | (coverage == 1))
 
 
 @dataclass
@@ -78,10 +78,12 @@ def view_samples(hits, camera, T, pixel_mask=None) -> ViewSamples:
         sub = SurfacePoint(p=g(sp.p), p_u=g(sp.p_u), p_v=g(sp.p_v), n=g(sp.n), n_u=g(sp.n_u), n_v=g(sp.n_v),
                            uv=g(sp.uv))
         d = g(hits.d)
+        pixel_id = T.UInt(pixels.astype(np.uint32))
         dr.eval(sub.p, sub.p_u, sub.p_v, sub.n, sub.n_u, sub.n_v, sub.uv, d)
         hit = dr.full(T.Bool, True, len(pixels))
-        dr.make_opaque(hit)             # evaluated: a frozen loss captures it
-        samples.append(Hits(d=d, hit=hit, sp=sub, supersample=1, width=len(pixels), height=1))
+        dr.make_opaque(hit, pixel_id)   # evaluated: a frozen loss captures them
+        samples.append(Hits(d=d, hit=hit, sp=sub, supersample=1, width=len(pixels), height=1,
+                            samples_per_pixel=n, pixel_id=pixel_id, sub_sample=s))
     return ViewSamples(pixels=pixels, samples=samples, surface_pixels=len(pixels), whole_pixels=int(whole.sum()))
 
 
@@ -104,6 +106,8 @@ class ShaderProblem(Objective):
                         for img in targets]
         dr.make_opaque(self.targets)
         self.device_lights = [device_light(light, T) for light in lights]
+        if scene.environment is not None:       # computed now: a frozen loss may only read what exists
+            lighting_of(scene.environment, cfg.env)
         # normalised as before compaction: per whole pixel (surface or background), image and channel
         self.n_values = max(float(self.view.whole_pixels), 1.0) * len(targets) * 3
 
@@ -117,7 +121,7 @@ class ShaderProblem(Objective):
     def render(self, values, shape, material=None):
         """Full-frame images under every light (for outputs and reports)."""
         return render(self._scene_with(values, shape, material), normal_model=self.cfg.normal_model,
-                      scheme=self.cfg.scheme, lights=self.lights, hits=self.hits, T=self.T)
+                      scheme=self.cfg.scheme, lights=self.lights, hits=self.hits, T=self.T, env_options=self.cfg.env)
 
     def pixel_radiance(self, scene):
         """Per lane and light: the pixel's mean radiance (Array3 of width = lanes)."""
@@ -125,24 +129,39 @@ class ShaderProblem(Objective):
         sums = [0.0] * len(self.device_lights)
         for hs in self.view.samples:
             normal, _ = shade_normals(scene, hs, T, cfg.normal_model, cfg.scheme)
-            env = environment_term(scene, hs, normal, T)
+            env = environment_term(scene, hs, normal, T, cfg.env)
             for k, light in enumerate(self.device_lights):
                 rad = shade(scene, hs, normal, light, T)
                 sums[k] = sums[k] + (rad + env if env is not None else rad)
         n = len(self.view.samples)
         return [s / n for s in sums]
 
+    def residuals(self, images):
+        """Per image, model minus target. With ``shared_weight`` w < 1 and several images, each
+        residual is split into its part shared by the view's images (their mean: the
+        environment's light, anything that does not follow the moving light) and the rest, and
+        the shared part is weighted by w: w = 1 is the plain residual (the split is orthogonal
+        for L2), w = 0 fits what the moving light changes and nothing the environment model
+        could get wrong."""
+        w, K = self.cfg.shared_weight, len(images)
+        res = [img - tgt for img, tgt in zip(images, self.targets)]
+        if w == 1.0 or K < 2:
+            return res
+        mean = sum(res[1:], res[0]) / K
+        return [r - (1.0 - w) * mean for r in res]
+
     def loss(self, values, shape, material=None):
         cfg = self.cfg
         per_lane = 0.0
-        for img, tgt in zip(self.pixel_radiance(self._scene_with(values, shape, material)), self.targets):
-            r = img - tgt
+        for r in self.residuals(self.pixel_radiance(self._scene_with(values, shape, material))):
             for c in range(3):
                 per_lane = per_lane + _residual_loss(r[c], cfg.loss, cfg.huber_delta)
         data = dr.sum(per_lane) / self.n_values
         if cfg.smoothness:
             du, dv = self.height_field(values, shape).derivative_buffers("backward")
             data += cfg.smoothness * dr.mean(du * du + dv * dv)
+        if cfg.ridge:
+            data += cfg.ridge * dr.mean(values * values)
         return data
 
     def to_numpy(self, image):
