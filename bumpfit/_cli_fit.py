@@ -23,8 +23,6 @@ def add_fit_options(p, positive_int, finite_float, iterations):
     p.add_argument("--lr", type=finite_float, default=d.lr, help=f"Adam step in units of the height scale (default {d.lr})")
     p.add_argument("--smoothness", type=finite_float, default=d.smoothness,
                    help=f"weight of the smoothness prior on D (default {d.smoothness})")
-    p.add_argument("--ridge", type=finite_float, default=d.ridge,
-                   help=f"weight of mean(D^2), pulling the height towards the base surface (default {d.ridge})")
     p.add_argument("--loss", choices=("l2", "l1", "huber"), default=d.loss, help="image loss (default l2)")
     p.add_argument("--shared-weight", type=finite_float, default=d.shared_weight, metavar="W",
                    help="weight of the residual a view's images share (the environment's light): 1 fits images as they "
@@ -58,7 +56,7 @@ def config_from_args(args, height_shape, normal_model, scheme):
     H, W = height_shape
     schedule = parse_schedule(args.schedule) if args.schedule else ((H, W),)
     return FitConfig(optimizer=args.optimizer, iterations=args.iterations, schedule=schedule, lr=args.lr,
-                     smoothness=args.smoothness, ridge=args.ridge, loss=args.loss, shared_weight=args.shared_weight, backend=args.backend,
+                     smoothness=args.smoothness, loss=args.loss, shared_weight=args.shared_weight, backend=args.backend,
                      normal_model=args.normal_model or normal_model, scheme=args.scheme or scheme,
                      spp=args.spp, supersample=args.supersample, checkpoint_every=args.checkpoint_every, levels=args.levels,
                      fit_albedo=args.fit_albedo, fit_specular=args.fit_specular,
@@ -87,7 +85,8 @@ def run_fit(targets, cfg, out, resume, progress=True):
     from ._base.backend import array_namespace
     with checkpointed(out, CHECKPOINT, resume) as ckpt:
         result = fit(targets.scene, targets.lights, targets.images, targets.height_scale, cfg,
-                     truth=targets.true_height, checkpoint=ckpt, resume=resume, progress=progress)
+                     truth=targets.true_height, checkpoint=ckpt, resume=resume, progress=progress,
+                     cameras=targets.cameras, env_rotations=targets.env_rotations)
         normals = texel_normals(targets.scene, result.height, cfg.normal_model, cfg.scheme, array_namespace())
         written = write_fit_outputs(out, result, normals)
     return result, written

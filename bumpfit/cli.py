@@ -68,6 +68,10 @@ def _scene_from_args(args):
 
 
 def cmd_render(args):
+    if (args.views or args.rings) and not args.lights:
+        raise BumpfitError("--views and --rings make a targets folder: add --lights N")
+    if args.rings and not args.views:
+        raise BumpfitError("--rings needs --views V")
     if args.lights:
         return cmd_render_targets(args)
     from ._base.backend import init
@@ -112,6 +116,7 @@ def cmd_render_targets(args):
     from ._base.outdir import prepare_out_dir
     out = prepare_out_dir(args.out, args.force, resume=False)
     init(args.device, args.threads)
+    from tqdm.auto import tqdm
     from ._scene.ops import rotate_lights
     from ._fit.targets import write_targets
     from ._render.backends import render_scene
@@ -120,10 +125,12 @@ def cmd_render_targets(args):
         raise BumpfitError("--lights needs a scene with a light to rotate and a sampled height field")
     model = args.normal_model or settings["normal_model"]
     scheme = args.scheme or settings["scheme"]
+    if args.views:
+        return _render_turntable(args, out, scene, model, scheme)
     start = args.light_angle or 0.0
     angles = [start + 360.0 * k / args.lights for k in range(args.lights)]
     lights, images = [], []
-    for k, a in enumerate(angles):
+    for k, a in enumerate(tqdm(angles, desc="targets", unit="img", disable=args.no_progress)):
         lit = rotate_lights(replace(scene, lights=scene.lights[:1]), a)
         # each image its own seed: like photographs, no two share their noise
         images.append(render_scene(lit, backend=args.backend, normal_model=model, scheme=scheme, spp=args.spp,
@@ -133,6 +140,32 @@ def cmd_render_targets(args):
     write_targets(out, scene, lights, images, angles, h.shape, h.scale, model, scheme,
                   true_height=h.numpy() * h.scale)
     print(f"wrote {len(images)} targets, manifest.json and height_true.exr to {out}/")
+
+
+def _render_turntable(args, out, scene, model, scheme):
+    """--views V [--rings ...]: a turntable plan (_scene/turntable), one camera per view."""
+    from tqdm.auto import tqdm
+    from ._fit.targets import write_targets
+    from ._render.backends import render_scene
+    from ._scene.turntable import parse_rings, turntable
+    rings = parse_rings(args.rings) if args.rings else None
+    shots = turntable(scene, args.views, args.lights, rings)
+    env = scene.environment
+    images, rotations = [], []
+    for k, shot in enumerate(tqdm(shots, desc="targets", unit="img", disable=args.no_progress)):
+        shot_scene = replace(scene, camera=shot.camera, lights=[shot.light])
+        if env is not None:
+            rotations.append(shot.env_rotation @ env.rotation)
+            shot_scene = replace(shot_scene, environment=env.with_frame(to_world=rotations[-1]))
+        images.append(render_scene(shot_scene, backend=args.backend, normal_model=model, scheme=scheme, spp=args.spp,
+                                   seed=args.seed * len(shots) + k))
+    h = scene.height
+    write_targets(out, scene, [s.light for s in shots], images, [s.light_deg for s in shots], h.shape, h.scale, model,
+                  scheme, true_height=h.numpy() * h.scale, cameras=[s.camera for s in shots],
+                  env_rotations=rotations or None, views=[s.view for s in shots])
+    n_rings = len(rings) if rings else 1
+    print(f"wrote {len(images)} targets ({n_rings} ring(s) x {args.views} views x {args.lights} lights), manifest.json "
+          f"and height_true.exr to {out}/")
 
 
 def cmd_envmap(args):
@@ -200,6 +233,12 @@ def build_parser():
     r.add_argument("--lights", type=_positive_int, default=None, metavar="N",
                    help="write a targets folder for `bumpfit fit`: N images with the light rotated by 360/N "
                         "degrees about the y axis, manifest.json and the true height")
+    r.add_argument("--views", type=_positive_int, default=None, metavar="V",
+                   help="with --lights: a turntable plan, V camera azimuths about the surface's pole per ring, the "
+                        "light rig turning with the camera and the room (environment) with them, in the object's frame")
+    r.add_argument("--rings", default=None, metavar="E1,E2,...",
+                   help="with --views: camera elevations in degrees, one ring each (default: the scene camera's)")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--backend", choices=("shader", "mitsuba", "auto"), default="shader",
                    help="shader: deterministic Dr.Jit shader, no cast shadows, environment as mirror reflection "
                         "(default); mitsuba: Mitsuba 3 integrators with bumpfit's BSDF plugin; auto: the shader unless the scene "

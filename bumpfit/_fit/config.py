@@ -28,7 +28,6 @@ class FitConfig:
     fit_specular: bool = False            # recover ks and the shininess jointly
     levels: int = 5                       # pyramid levels of the height parametrisation (1: plain texels)
     smoothness: float = 1e-6
-    ridge: float = 0.0                    # weight of mean(D^2): pulls the height towards the base surface
     loss: str = "l2"
     shared_weight: float = 0.1            # weight of the residual the images of a view share (see ShaderProblem.residuals)
     huber_delta: float = 0.01

@@ -22,7 +22,6 @@ from .checkpoint import _adam_states, _restore_adam, _save_checkpoint, load_chec
 from .config import FitConfig
 from .objective import gradient_function
 from .metrics import height_metrics, normal_mae_deg, texel_normals
-from .observe import observed_mask
 from .params import MaterialParam, Pyramid, resample
 from .shader_problem import ShaderProblem
 
@@ -34,15 +33,18 @@ class FitResult:
     log: list                     # dict rows
     metrics: dict
     renders: list                 # (H, W, 3) fitted images
+    coverage: np.ndarray = None   # (H, W) int: (view, light) pairs that see and light each texel
 
 
 def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=None, progress=True,
-        checkpoint=None, resume=False, pixel_mask=None):
+        checkpoint=None, resume=False, pixel_mask=None, cameras=None, env_rotations=None):
     """Recover the height map. ``truth`` (world units, any resolution) enables error metrics.
 
     checkpoint: a path written every ``cfg.checkpoint_every`` iterations and on Ctrl-C;
     resume: continue from it (same options required). pixel_mask: (H, W) bool of the pixels that
     may enter the loss (default: every pixel wholly on the surface or wholly off it).
+    cameras / env_rotations: per image, its own camera and the environment's rotation (a
+    turntable plan), or None for the scene's.
     """
     from tqdm.auto import tqdm
     from .._base.backend import array_namespace
@@ -50,11 +52,13 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
     T = T or array_namespace()
     if cfg.backend == "mitsuba":
         from .mitsuba_problem import MitsubaProblem
-        if pixel_mask is not None:
-            raise BumpfitError("a pixel mask is implemented for the shader backend only")
+        if pixel_mask is not None or any(c is not None for c in (cameras or [])) or \
+                any(r is not None for r in (env_rotations or [])):
+            raise BumpfitError("pixel masks and per-image cameras are implemented for the shader backend only")
         problem = MitsubaProblem(scene, lights, targets, height_scale, cfg, T)
     else:
-        problem = ShaderProblem(scene, lights, targets, height_scale, cfg, T, pixel_mask=pixel_mask)
+        problem = ShaderProblem(scene, lights, targets, height_scale, cfg, T, pixel_mask=pixel_mask, cameras=cameras,
+                                env_rotations=env_rotations)
     wrap_u = scene.surface.wrap_u
     stage_iters = cfg.stage_iterations()
     state = {"stage": 0, "it": 0, "values": None, "adam": None, "height": None, "log": [], "elapsed": 0.0}
@@ -73,7 +77,7 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
     try:
         for s in range(state["stage"], len(cfg.schedule)):
             shape = tuple(cfg.schedule[s])
-            mask, _ = observed_mask(problem.hits, lights, shape, wrap_u, cfg.observe, T)
+            mask, coverage = problem.observation(shape, cfg.observe)
             param = Pyramid(shape, cfg.levels, wrap_u, mask, T)
             truth_s = resample(truth, shape, wrap_u, T) if truth is not None else None
             resuming = s == state["stage"] and variables is not None
@@ -120,8 +124,7 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
     shape = tuple(cfg.schedule[-1])
     world = height * height_scale
     fitted_material = mparam.material(T.Float(np.asarray(mvalues, np.float32))) if mparam.size else None
-    renders = [problem.to_numpy(img) for img in
-               problem.render(T.Float(height.ravel().astype(np.float32)), shape, fitted_material)]
+    renders = problem.render_numpy(T.Float(height.ravel().astype(np.float32)), shape, fitted_material)
     metrics = {"final_loss": log[-1]["loss"] if log else None, "iterations": cfg.iterations,
                "seconds": time.perf_counter() - t_start, "optimizer": cfg.optimizer, "backend": cfg.backend,
                "observed_fraction": float(mask.mean()), "normal_model": cfg.normal_model, "scheme": cfg.scheme,
@@ -134,7 +137,7 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
             texel_normals(scene, truth_f, cfg.normal_model, cfg.scheme, T), mask)
     if not mask.any():
         metrics["warning"] = "no texel is observed: the targets constrain nothing (check lights and camera)"
-    return FitResult(height=world, observed=mask, log=log, metrics=metrics, renders=renders)
+    return FitResult(height=world, observed=mask, log=log, metrics=metrics, renders=renders, coverage=coverage)
 
 
 def partial_context(grads, context):

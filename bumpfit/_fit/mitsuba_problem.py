@@ -69,5 +69,14 @@ class MitsubaProblem(Objective):
     def render(self, values, shape, material=None):
         return self._render_all(values, shape, 10_000 + self.evaluations)
 
+    def render_numpy(self, values, shape, material=None):
+        return [self.to_numpy(img) for img in self.render(values, shape, material)]
+
+    def observation(self, shape, policy):
+        from .observe import observed_mask
+        mask, _, coverage = observed_mask(self.hits, self.lights, shape, self.scene.surface.wrap_u, policy, self.T,
+                                          with_coverage=True)
+        return mask, coverage
+
     def to_numpy(self, image):
         return np.array(image, dtype=np.float32)[..., :3]

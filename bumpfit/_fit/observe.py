@@ -37,8 +37,11 @@ def distinct_lights(lights, min_angle_deg: float = 1.0):
     return kept
 
 
-def observed_mask(hits, lights, shape, wrap_u=True, policy: ObservePolicy | None = None, T=None):
-    """(H, W) bool mask of observed texels and per-texel footprint (pixels)."""
+def observed_mask(hits, lights, shape, wrap_u=True, policy: ObservePolicy | None = None, T=None,
+                  with_coverage=False):
+    """(H, W) bool mask of observed texels and per-texel footprint (pixels); with
+    ``with_coverage`` also the (H, W) count of lights that light each texel seen with a
+    footprint (the view's share of the coverage map)."""
     policy = policy or ObservePolicy()
     sp = hits.sp
     n = np.stack([np.array(c) for c in sp.n], -1)
@@ -62,4 +65,7 @@ def observed_mask(hits, lights, shape, wrap_u=True, policy: ObservePolicy | None
     samples = np.bincount(idx[good], minlength=H * W)
     mean_lit = np.where(samples > 0, lit_sum / np.maximum(samples, 1), 0)
     mask = (footprint >= policy.min_footprint_px) & (mean_lit >= policy.min_lights)
+    if with_coverage:
+        coverage = np.where(footprint >= policy.min_footprint_px, np.round(mean_lit), 0).astype(int)
+        return mask.reshape(H, W), footprint.reshape(H, W), coverage.reshape(H, W)
     return mask.reshape(H, W), footprint.reshape(H, W)

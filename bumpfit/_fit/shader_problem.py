@@ -21,8 +21,10 @@ from .._render.shader import Hits, environment_term, render, shade, shade_normal
 from .._scene.geometry import SurfacePoint
 from .._scene.height import HeightField
 from .._scene.scene import DirectionalLight, PointLight
+from .._base.errors import BumpfitError
 from .config import FitConfig
 from .objective import Objective, _residual_loss
+from .observe import observed_mask
 
 
 def _opaque3(value, T):
@@ -87,64 +89,127 @@ def view_samples(hits, camera, T, pixel_mask=None) -> ViewSamples:
     return ViewSamples(pixels=pixels, samples=samples, surface_pixels=len(pixels), whole_pixels=int(whole.sum()))
 
 
+@dataclass
+class View:
+    """One camera's share of the problem: its scene (camera, environment turned with the
+    turntable), full-frame hits, loss lanes, and the images taken from it."""
+    scene: object
+    hits: object
+    samples: ViewSamples
+    images: list                # indices into the problem's targets
+    lights: list                # the lights of those images, host values
+    device_lights: list
+    targets: list               # per image, Array3 over the lanes
+
+
+def _view_key(camera, rotation):
+    return (repr(camera), None if rotation is None else np.round(np.asarray(rotation, float), 9).tobytes())
+
+
 class ShaderProblem(Objective):
-    """Loss and gradient of the shader's images against the targets, for one resolution."""
+    """Loss and gradient of the shader's images against the targets, for one resolution.
+
+    ``cameras`` / ``env_rotations``: per image, its own camera and the environment's rotation
+    (a turntable view), or None for the scene's. Images that share both form one view, whose
+    rays are traced once; the cost is one kernel per view, linear in the number of images."""
 
     freezable = True
-    DRJIT_STRUCT = {"scene": object, "view": object, "targets": list, "device_lights": list}
+    DRJIT_STRUCT = {"views": list}
 
-    def __init__(self, scene, lights, targets, height_scale, cfg: FitConfig, T, pixel_mask=None):
+    def __init__(self, scene, lights, targets, height_scale, cfg: FitConfig, T, pixel_mask=None, cameras=None,
+                 env_rotations=None):
         self.scene, self.lights, self.cfg, self.T = scene, lights, cfg, T
         self.height_scale = float(height_scale)
         self.wrap_u = scene.surface.wrap_u
-        self.hits = trace(scene, T, cfg.supersample)    # full frame: observability and final renders
-        dr.eval(self.hits.hit, self.hits.d, self.hits.sp.p, self.hits.sp.p_u, self.hits.sp.p_v, self.hits.sp.n,
-                self.hits.sp.n_u, self.hits.sp.n_v, self.hits.sp.uv)
-        self.view = view_samples(self.hits, scene.camera, T, pixel_mask)
-        idx = self.view.pixels
-        self.targets = [T.Array3(*(T.Float(np.ascontiguousarray(img.reshape(-1, 3)[idx, c])) for c in range(3)))
-                        for img in targets]
-        dr.make_opaque(self.targets)
-        self.device_lights = [device_light(light, T) for light in lights]
-        if scene.environment is not None:       # computed now: a frozen loss may only read what exists
-            lighting_of(scene.environment, cfg.env)
+        n = len(targets)
+        cameras = list(cameras) if cameras is not None else [None] * n
+        env_rotations = list(env_rotations) if env_rotations is not None else [None] * n
+        groups = {}
+        for k in range(n):
+            cam = cameras[k] or scene.camera
+            groups.setdefault(_view_key(cam, env_rotations[k]), (cam, env_rotations[k], []))[2].append(k)
+        if pixel_mask is not None and len(groups) > 1:
+            raise BumpfitError("a pixel mask applies to targets taken from one camera")
+        self.views = []
+        for cam, rotation, images in groups.values():
+            vscene = replace(scene, camera=cam)
+            if scene.environment is not None and rotation is not None:
+                vscene = replace(vscene, environment=scene.environment.with_frame(
+                    to_world=np.asarray(rotation, float)[:3, :3]))
+            hits = trace(vscene, T, cfg.supersample)        # full frame: observability and final renders
+            dr.eval(hits.hit, hits.d, hits.sp.p, hits.sp.p_u, hits.sp.p_v, hits.sp.n, hits.sp.n_u, hits.sp.n_v,
+                    hits.sp.uv)
+            samples = view_samples(hits, cam, T, pixel_mask)
+            idx = samples.pixels
+            tg = [T.Array3(*(T.Float(np.ascontiguousarray(targets[k].reshape(-1, 3)[idx, c])) for c in range(3)))
+                  for k in images]
+            dr.make_opaque(tg)
+            vlights = [lights[k] for k in images]
+            if vscene.environment is not None:       # computed now: a frozen loss may only read what exists
+                lighting_of(vscene.environment, cfg.env)
+            self.views.append(View(scene=vscene, hits=hits, samples=samples, images=images, lights=vlights,
+                                   device_lights=[device_light(light, T) for light in vlights], targets=tg))
         # normalised as before compaction: per whole pixel (surface or background), image and channel
-        self.n_values = max(float(self.view.whole_pixels), 1.0) * len(targets) * 3
+        self.n_values = max(sum(float(v.samples.whole_pixels) * len(v.images) for v in self.views), 1.0) * 3
+
+    @property
+    def hits(self):
+        """The first view's hits (single-camera callers)."""
+        return self.views[0].hits
 
     def height_field(self, values, shape):
         return HeightField.from_values(values, shape, self.height_scale, self.wrap_u, T=self.T)
 
-    def _scene_with(self, values, shape, material):
-        scene = replace(self.scene, height=self.height_field(values, shape))
+    def _with(self, view, values, shape, material):
+        scene = replace(view.scene, height=self.height_field(values, shape))
         return replace(scene, material=material) if material is not None else scene
 
     def render(self, values, shape, material=None):
-        """Full-frame images under every light (for outputs and reports)."""
-        return render(self._scene_with(values, shape, material), normal_model=self.cfg.normal_model,
-                      scheme=self.cfg.scheme, lights=self.lights, hits=self.hits, T=self.T, env_options=self.cfg.env)
+        """Full-frame images under every light, in the targets' order (for outputs)."""
+        out = [None] * sum(len(v.images) for v in self.views)
+        for v in self.views:
+            imgs = render(self._with(v, values, shape, material), normal_model=self.cfg.normal_model,
+                          scheme=self.cfg.scheme, lights=v.lights, hits=v.hits, T=self.T, env_options=self.cfg.env)
+            for k, img in zip(v.images, imgs):
+                out[k] = to_numpy(img, v.scene.camera)
+        return out
 
-    def pixel_radiance(self, scene):
-        """Per lane and light: the pixel's mean radiance (Array3 of width = lanes)."""
+    def render_numpy(self, values, shape, material=None):
+        return self.render(values, shape, material)
+
+    def observation(self, shape, policy):
+        """Union over views of the observed texels, and the coverage map: per texel, how many
+        (view, light) pairs see and light it (see _fit/observe)."""
+        mask = np.zeros(shape, bool)
+        coverage = np.zeros(shape, int)
+        for v in self.views:
+            m, _, count = observed_mask(v.hits, v.lights, shape, self.wrap_u, policy, self.T, with_coverage=True)
+            mask |= m
+            coverage += count
+        return mask, coverage
+
+    def pixel_radiance(self, view, scene):
+        """Per lane and light of one view: the pixel's mean radiance (Array3 over the lanes)."""
         T, cfg = self.T, self.cfg
-        sums = [0.0] * len(self.device_lights)
-        for hs in self.view.samples:
+        sums = [0.0] * len(view.device_lights)
+        for hs in view.samples.samples:
             normal, _ = shade_normals(scene, hs, T, cfg.normal_model, cfg.scheme)
             env = environment_term(scene, hs, normal, T, cfg.env)
-            for k, light in enumerate(self.device_lights):
+            for k, light in enumerate(view.device_lights):
                 rad = shade(scene, hs, normal, light, T)
                 sums[k] = sums[k] + (rad + env if env is not None else rad)
-        n = len(self.view.samples)
+        n = len(view.samples.samples)
         return [s / n for s in sums]
 
-    def residuals(self, images):
-        """Per image, model minus target. With ``shared_weight`` w < 1 and several images, each
-        residual is split into its part shared by the view's images (their mean: the
-        environment's light, anything that does not follow the moving light) and the rest, and
-        the shared part is weighted by w: w = 1 is the plain residual (the split is orthogonal
-        for L2), w = 0 fits what the moving light changes and nothing the environment model
-        could get wrong."""
+    def residuals(self, images, targets):
+        """Per image of a view, model minus target. With ``shared_weight`` w < 1 and several
+        images, each residual is split into its part shared by the view's images (their mean:
+        the environment's light, anything that does not follow the moving light) and the rest,
+        and the shared part is weighted by w: w = 1 is the plain residual (the split is
+        orthogonal for L2), w = 0 fits what the moving light changes and nothing the
+        environment model could get wrong."""
         w, K = self.cfg.shared_weight, len(images)
-        res = [img - tgt for img, tgt in zip(images, self.targets)]
+        res = [img - tgt for img, tgt in zip(images, targets)]
         if w == 1.0 or K < 2:
             return res
         mean = sum(res[1:], res[0]) / K
@@ -152,17 +217,22 @@ class ShaderProblem(Objective):
 
     def loss(self, values, shape, material=None):
         cfg = self.cfg
-        per_lane = 0.0
-        for r in self.residuals(self.pixel_radiance(self._scene_with(values, shape, material))):
-            for c in range(3):
-                per_lane = per_lane + _residual_loss(r[c], cfg.loss, cfg.huber_delta)
-        data = dr.sum(per_lane) / self.n_values
+        data = 0.0
+        for view in self.views:
+            if not view.samples.surface_pixels:
+                continue
+            per_lane = 0.0
+            for r in self.residuals(self.pixel_radiance(view, self._with(view, values, shape, material)), view.targets):
+                for c in range(3):
+                    per_lane = per_lane + _residual_loss(r[c], cfg.loss, cfg.huber_delta)
+            data = data + dr.sum(per_lane)
+        if isinstance(data, float):        # no lane at all: still a Dr.Jit value of the unknowns
+            data = 0.0 * dr.mean(values)
+        data = data / self.n_values
         if cfg.smoothness:
             du, dv = self.height_field(values, shape).derivative_buffers("backward")
             data += cfg.smoothness * dr.mean(du * du + dv * dv)
-        if cfg.ridge:
-            data += cfg.ridge * dr.mean(values * values)
         return data
 
     def to_numpy(self, image):
-        return to_numpy(image, self.scene.camera)
+        return to_numpy(image, self.views[0].scene.camera)

@@ -336,11 +336,9 @@ class EnvironmentLighting:
             suns, sky = extract_suns(radiance, dirs, omega, options.sun_share, options.sun_radius_deg)
         else:
             suns, sky = [], radiance
-        R = env.rotation
-        self.sun_directions = [R @ d for d, _ in suns]            # world frame
+        self.sun_local = [d for d, _ in suns]                        # the map's own frame
         self.sun_irradiance = [rgb for _, rgb in suns]              # unscaled
-        self.suns = [DirectionalLight(direction=_opaque3(d, self.T), irradiance=_opaque3(e, self.T))
-                     for d, e in zip(self.sun_directions, self.sun_irradiance)]
+        self._set_frame(env)
         coeffs = sh_project(sky, dirs, omega, options.sh_order)
         bands = [clamped_cosine_band(l) for l in range(options.sh_order + 1) for _ in range(2 * l + 1)]
         self.irradiance_coefficients = coeffs * np.asarray(bands)[:, None]      # A_l L_lm, (K, 3)
@@ -354,6 +352,22 @@ class EnvironmentLighting:
             self._prefilter(sky)
         self.power_share_of_suns = float(sum(e @ LUMINANCE for e in self.sun_irradiance)) / max(
             float(((radiance @ LUMINANCE) * omega).sum()), 1e-30)
+
+    def _set_frame(self, env):
+        """Everything below is kept in the map's own frame; only the suns' world directions
+        depend on the environment's rotation."""
+        self.env = env
+        self.sun_directions = [env.rotation @ d for d in self.sun_local]      # world frame
+        self.suns = [DirectionalLight(direction=_opaque3(d, self.T), irradiance=_opaque3(e, self.T))
+                     for d, e in zip(self.sun_directions, self.sun_irradiance)]
+
+    def framed(self, env):
+        """The same terms seen through another rotation of the map (a turntable view): the
+        arrays are shared, the suns turned."""
+        import copy
+        other = copy.copy(self)
+        other._set_frame(env)
+        return other
 
     def _prefilter(self, sky):
         """The sky convolved with normalised Phong lobes at PHONG_LEVELS, stacked (K, H, W, 3)."""
@@ -374,8 +388,7 @@ class EnvironmentLighting:
 
     def glossy_map(self, rows):
         if rows not in self._glossy:
-            self._glossy[rows] = LatLongEnvironment(downsample_latlong(self.sky, rows).astype(np.float32), T=self.T,
-                                                    to_world=self.env.rotation)
+            self._glossy[rows] = LatLongEnvironment(downsample_latlong(self.sky, rows).astype(np.float32), T=self.T)
         return self._glossy[rows]
 
     def irradiance(self, n):
@@ -507,18 +520,24 @@ class EnvironmentLighting:
             w = 2.0 * vh * h - v
             nw = dr.dot(n, w)
             ok = (vh > 0) & (nw > 0) & (dr.dot(n_geo, w) > 0)
-            total = total + dr.select(ok, nw * vh, 0.0) * sky.eval(w)
+            total = total + dr.select(ok, nw * vh, 0.0) * sky.eval_local(self.env.to_local(w))
         weight = ks * (e + 8.0) / (e + 1.0) / M
         return dr.select(dr.dot(n, v) > 0, total * weight, 0.0)
 
 
 def lighting_of(env, options: EnvLightingOptions | None = None) -> EnvironmentLighting:
-    """The environment's lighting terms, computed once per map and options and kept on it."""
+    """The environment's lighting terms: computed once per map and options (and shared by its
+    rotated copies, ``with_frame``), then framed once per copy."""
     options = options or EnvLightingOptions()
+    key = options.key()
     cache = env.__dict__.setdefault("_lighting", {})
-    if options.key() not in cache:
-        cache[options.key()] = EnvironmentLighting(env, options)
-    return cache[options.key()]
+    framed = env.__dict__.setdefault("_framed", {})
+    if key not in framed:
+        if key not in cache:
+            cache[key] = EnvironmentLighting(env, options)
+        base = cache[key]
+        framed[key] = base if base.env is env else base.framed(env)
+    return framed[key]
 
 
 def glossy_rows_for(shininess: float, samples: int, source_rows: int) -> int:

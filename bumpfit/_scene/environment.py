@@ -92,7 +92,8 @@ class _Rotated:
     def _init_frame(self, to_world, scale):
         self.rotation = check_rotation(np.eye(3) if to_world is None else to_world)
         self.scale = check_scale(scale)
-        self._lighting = {}
+        self._lighting = {}         # lighting terms by options, in the map's own frame
+        self._framed = {}           # the same, seen through this copy's rotation
 
     def to_world_matrix(self) -> np.ndarray:
         m = np.eye(4)
@@ -112,15 +113,14 @@ class _Rotated:
         clone.__dict__.update(self.__dict__)
         cache = self._lighting
         clone._init_frame(self.rotation if to_world is None else to_world, self.scale if scale is None else scale)
-        if np.array_equal(clone.rotation, self.rotation):
-            clone._lighting = cache         # the lighting terms do not depend on the scale
+        clone._lighting = cache             # shared: the terms depend on neither the frame nor the scale
         return clone
 
 
 class LatLongEnvironment(_Rotated):
     """An (H, W, 3) radiance map in lat-long form, with Mitsuba's ``to_world`` and ``scale``."""
 
-    DRJIT_STRUCT = {"data": object, "_lighting": dict}     # traversable, so a frozen loss may read it
+    DRJIT_STRUCT = {"data": object, "_lighting": dict, "_framed": dict}     # traversable for a frozen loss
 
     def __init__(self, data: np.ndarray, T=None, to_world=None, scale=1.0):
         from .._base.backend import array_namespace
@@ -183,7 +183,7 @@ class CubeMapEnvironment(_Rotated):
     """Six (R, R, 3) faces, +x -x +y -y +z -z (OpenGL convention), bilinear within a face, with
     a ``to_world`` rotation and a ``scale`` as for lat-long maps."""
 
-    DRJIT_STRUCT = {"data": object, "_lighting": dict}
+    DRJIT_STRUCT = {"data": object, "_lighting": dict, "_framed": dict}
 
     def __init__(self, faces: np.ndarray, T=None, to_world=None, scale=1.0):
         from .._base.backend import array_namespace
