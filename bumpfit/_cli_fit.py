@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
-from pathlib import Path
-
 import numpy as np
 
 from ._base.errors import BumpfitError
@@ -36,6 +33,10 @@ def add_fit_options(p, positive_int, finite_float, iterations):
     p.add_argument("--fit-albedo", choices=("none", "constant", "texel"), default=d.fit_albedo,
                    help="recover the albedo jointly: one RGB value or one per texel (default none: the targets' albedo)")
     p.add_argument("--fit-specular", action="store_true", help="recover the specular lobe (ks, shininess) jointly")
+    p.add_argument("--fit-ior", action="store_true",
+                   help="recover a dielectric coat's refractive index jointly (the diffuse term through the coat)")
+    p.add_argument("--fit-env-scale", action="store_true",
+                   help="recover the environment's brightness relative to the lights jointly")
     p.add_argument("--levels", type=positive_int, default=d.levels,
                    help=f"pyramid levels of the height parametrisation; 1 = plain texels (default {d.levels})")
     p.add_argument("--spp", type=positive_int, default=d.spp, help="Mitsuba backend samples per pixel")
@@ -50,35 +51,27 @@ def add_fit_options(p, positive_int, finite_float, iterations):
                    help=f"iterations between checkpoints (default {d.checkpoint_every})")
 
 
-def config_from_args(args, height_shape, normal_model, scheme):
+def config_from_args(args, height_shape, normal_model, scheme, material_known=True, environment=False):
+    """The FitConfig of the fit command. Targets that do not state their material (a photograph,
+    or Mitsuba's own BSDFs) have it recovered: one albedo (per texel with --fit-albedo texel),
+    the specular lobe, a dielectric coat's index and, under an environment, its scale."""
     from dataclasses import replace
     from ._fit.config import FitConfig, parse_schedule
     H, W = height_shape
     schedule = parse_schedule(args.schedule) if args.schedule else ((H, W),)
+    unknown = not material_known
     return FitConfig(optimizer=args.optimizer, iterations=args.iterations, schedule=schedule, lr=args.lr,
                      smoothness=args.smoothness, loss=args.loss, shared_weight=args.shared_weight, backend=args.backend,
                      normal_model=args.normal_model or normal_model, scheme=args.scheme or scheme,
                      spp=args.spp, supersample=args.supersample, checkpoint_every=args.checkpoint_every, levels=args.levels,
-                     fit_albedo=args.fit_albedo, fit_specular=args.fit_specular,
+                     fit_albedo=args.fit_albedo if (args.fit_albedo != "none" or not unknown) else "constant",
+                     fit_specular=args.fit_specular or unknown, fit_ior=args.fit_ior or unknown,
+                     fit_env_scale=args.fit_env_scale or (unknown and environment),
                      env=replace(FitConfig().env, glossy=args.env_glossy, glossy_samples=args.env_samples)).validate()
 
 
-@contextlib.contextmanager
-def checkpointed(out, name, resume):
-    """The checkpoint path of a run in ``out``: it must exist to resume; Ctrl-C becomes a one-line
-    error naming it; once the block (the fit and its outputs) finishes, the outputs supersede it."""
-    ckpt = Path(out) / name
-    if resume and not ckpt.is_file():
-        raise BumpfitError(f"{out} has no {name} to resume from")
-    try:
-        yield ckpt
-    except KeyboardInterrupt:
-        raise BumpfitError(f"interrupted; the checkpoint is in {ckpt}: rerun with --resume to continue") from None
-    ckpt.unlink(missing_ok=True)
-
-
 def run_fit(targets, cfg, out, resume, progress=True):
-    from ._fit.checkpoint import CHECKPOINT
+    from ._fit.checkpoint import CHECKPOINT, checkpointed
     from ._fit.driver import fit
     from ._fit.metrics import texel_normals
     from ._fit.outputs import write_fit_outputs
@@ -88,6 +81,9 @@ def run_fit(targets, cfg, out, resume, progress=True):
                      truth=targets.true_height, checkpoint=ckpt, resume=resume, progress=progress,
                      cameras=targets.cameras, env_rotations=targets.env_rotations)
         normals = texel_normals(targets.scene, result.height, cfg.normal_model, cfg.scheme, array_namespace())
+        result.metrics.update(material_known=targets.material_known, true_material=targets.true_material,
+                              targets_renderer=targets.renderer, images=len(targets.images),
+                              views=len({v for v in (targets.views or []) if v is not None}) or 1)
         written = write_fit_outputs(out, result, normals)
     return result, written
 
@@ -101,9 +97,9 @@ def cmd_fit(args):
     from ._base.backend import init
     from ._base.outdir import prepare_out_dir
     from ._fit.targets import load_targets
-    out = prepare_out_dir(args.out, args.force, args.resume)
     init(args.device, args.threads)
-    targets = load_targets(args.targets)
+    targets = load_targets(args.targets)             # bad input stops here, before anything is written
+    out = prepare_out_dir(args.out, args.force, args.resume)
     if args.scene:              # override the manifest's surface, material and camera (not the lights)
         from dataclasses import replace
         from ._scene.scene_xml import load_scene
@@ -111,7 +107,13 @@ def cmd_fit(args):
         cam = replace(scene.camera, width=targets.scene.camera.width, height=targets.scene.camera.height)
         targets = replace(targets, scene=replace(targets.scene, surface=scene.surface, material=scene.material,
                                                  camera=cam, environment=scene.environment))
-    cfg = config_from_args(args, targets.height_shape, targets.normal_model, targets.scheme)
+    known = targets.material_known or bool(args.scene)
+    cfg = config_from_args(args, targets.height_shape, targets.normal_model, targets.scheme, material_known=known,
+                           environment=targets.scene.environment is not None)
+    if not known:
+        what = ["albedo" if cfg.fit_albedo == "constant" else "albedo per texel", "specular lobe", "coat index"]
+        print("the targets do not state their material: recovering " + ", ".join(
+            what + (["environment scale"] if cfg.fit_env_scale else [])) + " with the height")
     result, written = run_fit(targets, cfg, out, args.resume, progress=not args.no_progress)
     _summary(result.metrics, out, written)
 
@@ -131,6 +133,7 @@ def cmd_fit_ps(args):
     from ._base.outdir import prepare_out_dir
     from ._base.files import write_csv, write_exr, write_json, write_png
     from ._capture.ps import CHECKPOINT, PSConfig, fit_ps, load_diligent, ps_report
+    from ._fit.checkpoint import checkpointed
     out = prepare_out_dir(args.out, args.force, args.resume)
     cfg = PSConfig(rounds=args.rounds, offset=args.offset, checkpoint_every=args.checkpoint_every).validate()
     data = load_diligent(args.folder, lights=args.lights, progress=not args.no_progress)

@@ -57,6 +57,11 @@ def _scene_from_args(args):
         scene = with_resolution(scene, *args.res)
     if args.env_scale is not None and not (math.isfinite(args.env_scale) and args.env_scale > 0):
         raise BumpfitError(f"--env-scale must be a positive, finite number, got {args.env_scale}")
+    if args.material != "bumpfit":
+        if args.backend != "mitsuba":
+            raise BumpfitError(f"--material {args.material} is one of Mitsuba's own BSDFs: add --backend mitsuba")
+        from ._scene.scene import MitsubaMaterial
+        scene = replace(scene, target_bsdf=MitsubaMaterial(args.material, alpha=args.alpha, int_ior=args.coat_ior))
     if args.envmap:
         from ._scene.environment import load_environment
         scene = replace(scene, environment=load_environment(args.envmap, scale=args.env_scale or 1.0))
@@ -125,6 +130,8 @@ def cmd_render_targets(args):
         raise BumpfitError("--lights needs a scene with a light to rotate and a sampled height field")
     model = args.normal_model or settings["normal_model"]
     scheme = args.scheme or settings["scheme"]
+    if scene.target_bsdf is not None:      # Mitsuba's bumpmap: Blinn's model on the bilinear texture's derivative
+        model, scheme = "tangent", "bilinear"
     if args.views:
         return _render_turntable(args, out, scene, model, scheme)
     start = args.light_angle or 0.0
@@ -138,8 +145,18 @@ def cmd_render_targets(args):
         lights.append(lit.lights[0])
     h = scene.height
     write_targets(out, scene, lights, images, angles, h.shape, h.scale, model, scheme,
-                  true_height=h.numpy() * h.scale)
+                  true_height=h.numpy() * h.scale, renderer=_renderer(args, scene))
     print(f"wrote {len(images)} targets, manifest.json and height_true.exr to {out}/")
+
+
+def _renderer(args, scene):
+    """How the targets were rendered, for the manifest (read back only by reports)."""
+    if args.backend == "shader":
+        return {"backend": "shader", "supersample": max(1, math.ceil(math.sqrt(args.spp)))}
+    bsdf = scene.target_bsdf.type if scene.target_bsdf is not None else "bumpfit plugin"
+    return {"backend": "mitsuba", "spp": args.spp, "bsdf": bsdf,
+            "integrator": ("path (environment pass, max_depth 2) + direct (light pass)" if scene.environment is not None
+                           else "direct")}
 
 
 def _render_turntable(args, out, scene, model, scheme):
@@ -162,7 +179,7 @@ def _render_turntable(args, out, scene, model, scheme):
     h = scene.height
     write_targets(out, scene, [s.light for s in shots], images, [s.light_deg for s in shots], h.shape, h.scale, model,
                   scheme, true_height=h.numpy() * h.scale, cameras=[s.camera for s in shots],
-                  env_rotations=rotations or None, views=[s.view for s in shots])
+                  env_rotations=rotations or None, views=[s.view for s in shots], renderer=_renderer(args, scene))
     n_rings = len(rings) if rings else 1
     print(f"wrote {len(images)} targets ({n_rings} ring(s) x {args.views} views x {args.lights} lights), manifest.json "
           f"and height_true.exr to {out}/")
@@ -238,6 +255,13 @@ def build_parser():
                         "light rig turning with the camera and the room (environment) with them, in the object's frame")
     r.add_argument("--rings", default=None, metavar="E1,E2,...",
                    help="with --views: camera elevations in degrees, one ring each (default: the scene camera's)")
+    r.add_argument("--material", choices=("bumpfit", "diffuse", "roughplastic"), default="bumpfit",
+                   help="bumpfit: the scene's own material (Lambert + Blinn-Phong, its BSDF plugin); diffuse / "
+                        "roughplastic: Mitsuba's own BSDF over Mitsuba's built-in bumpmap, with the scene's albedo "
+                        "(--backend mitsuba; the targets' manifest then leaves the material unknown)")
+    r.add_argument("--alpha", type=_finite_float, default=0.15, help="roughplastic: GGX roughness (default 0.15)")
+    r.add_argument("--coat-ior", type=_finite_float, default=1.49,
+                   help="roughplastic: the coat's refractive index (default 1.49)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--backend", choices=("shader", "mitsuba", "auto"), default="shader",
                    help="shader: deterministic Dr.Jit shader, no cast shadows, environment as mirror reflection "

@@ -5,7 +5,6 @@ through scene files, target manifests and the command line."""
 import json
 import math
 import shutil
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +14,7 @@ from bumpfit._base.files import read_exr, write_exr
 from bumpfit._render.env_lighting import (EnvLightingOptions, clamped_cosine_band, extract_suns, lighting_of,
                                           lobe_albedo_table, sh_basis, sh_project_exact)
 from bumpfit._render.shader import render, to_numpy, trace
-from bumpfit._scene.environment import (LatLongEnvironment, default_environment, latlong_directions,
+from bumpfit._scene.environment import (LatLongEnvironment, latlong_directions,
                                         latlong_solid_angles)
 from bumpfit._scene.geometry import Sphere
 from bumpfit._scene.height import HeightField, orange_peel

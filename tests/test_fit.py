@@ -159,4 +159,8 @@ def test_joint_albedo_and_specular_recovery(T):
 def test_joint_fitting_needs_adam():
     from bumpfit._base.errors import BumpfitError
     with pytest.raises(BumpfitError, match="adam"):
-        FitConfig(optimizer="lbfgs", fit_albedo="constant").validate()
+        FitConfig(optimizer="lbfgs", fit_albedo="texel").validate()
+    with pytest.raises(BumpfitError, match="adam"):
+        FitConfig(optimizer="lbfgs", fit_specular=True).validate()
+    # a constant albedo is solved in closed form inside the objective, so any optimiser takes it
+    FitConfig(optimizer="lbfgs", fit_albedo="constant").validate()

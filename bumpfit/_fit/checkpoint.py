@@ -3,11 +3,14 @@ height at a stage boundary, with the log and elapsed time, fingerprinted by the 
 
 from __future__ import annotations
 
+import contextlib
 import json
+from pathlib import Path
 
 import drjit as dr
 import numpy as np
 
+from .._base.errors import BumpfitError
 from .._base.files import read_checkpoint, write_checkpoint
 
 
@@ -56,3 +59,17 @@ def _restore_adam(opt, adam, T):
         value, promoted, lr, (t0, _, _, _) = opt.state[key]
         opt.state[key] = (value, promoted, lr, (T.UInt([t]) if isinstance(t0, dr.ArrayBase) else t,
                                                 T.Float(m), T.Float(v), None))
+
+
+@contextlib.contextmanager
+def checkpointed(out, name, resume):
+    """The checkpoint path of a run in ``out``: it must exist to resume; Ctrl-C becomes a one-line
+    error naming it; once the block (the fit and its outputs) finishes, the outputs supersede it."""
+    ckpt = Path(out) / name
+    if resume and not ckpt.is_file():
+        raise BumpfitError(f"{out} has no {name} to resume from")
+    try:
+        yield ckpt
+    except KeyboardInterrupt:
+        raise BumpfitError(f"interrupted; the checkpoint is in {ckpt}: rerun with --resume to continue") from None
+    ckpt.unlink(missing_ok=True)

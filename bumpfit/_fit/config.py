@@ -26,6 +26,9 @@ class FitConfig:
     lr_decay: bool = False
     fit_albedo: str = "none"              # none (known) | constant | texel: recovered jointly
     fit_specular: bool = False            # recover ks and the shininess jointly
+    fit_ior: bool = False                 # recover a dielectric coat's index (Material.ior) jointly
+    fit_env_scale: bool = False           # recover the environment's brightness relative to the lights
+    material_warmup: int = 60             # iterations in which only the material unknowns move
     levels: int = 5                       # pyramid levels of the height parametrisation (1: plain texels)
     smoothness: float = 1e-6
     loss: str = "l2"
@@ -51,7 +54,11 @@ class FitConfig:
             raise BumpfitError(f"need at least one iteration per stage ({len(self.schedule)} stages)")
         if self.fit_albedo not in ("none", "constant", "texel"):
             raise BumpfitError(f"--fit-albedo must be none, constant or texel, got {self.fit_albedo!r}")
-        if (self.fit_albedo != "none" or self.fit_specular) and self.optimizer != "adam":
+        if (self.fit_albedo != "none" or self.fit_specular or self.fit_ior or self.fit_env_scale) \
+                and self.backend != "shader":
+            raise BumpfitError("recovering the material is implemented for the shader backend only")
+        if (self.fit_albedo not in ("none", "constant") or self.fit_specular or self.fit_ior or self.fit_env_scale) \
+                and self.optimizer != "adam":
             raise BumpfitError("joint albedo / specular fitting is implemented for --optimizer adam only")
         if self.levels < 1:
             raise BumpfitError("levels must be at least 1")

@@ -12,7 +12,7 @@ mean difference over observed texels.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import drjit as dr
 import numpy as np
@@ -21,7 +21,7 @@ from .._base.errors import BumpfitError
 from .checkpoint import _adam_states, _restore_adam, _save_checkpoint, load_checkpoint
 from .config import FitConfig
 from .objective import gradient_function
-from .metrics import height_metrics, normal_mae_deg, texel_normals
+from .metrics import height_metrics, latitude_table, normal_mae_deg, texel_normals
 from .params import MaterialParam, Pyramid, resample
 from .shader_problem import ShaderProblem
 
@@ -34,6 +34,7 @@ class FitResult:
     metrics: dict
     renders: list                 # (H, W, 3) fitted images
     coverage: np.ndarray = None   # (H, W) int: (view, light) pairs that see and light each texel
+    material: dict = None         # the fitted appearance: albedo ((3,) or per texel), ks, shininess, ior, env_scale
 
 
 def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=None, progress=True,
@@ -71,7 +72,10 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
     t_start = time.perf_counter() - state["elapsed"]
     # optimiser variables mid-stage (by name); composed height (D units) and material unknowns
     variables, height, mvalues = state["values"], state["height"], state.get("material")
-    mparam = MaterialParam(scene.material, cfg, tuple(cfg.schedule[-1]), wrap_u, T)
+    env_scale0 = scene.environment.scale if scene.environment is not None else 1.0
+    if cfg.fit_env_scale and scene.environment is None:
+        raise BumpfitError("--fit-env-scale needs targets with an environment")
+    mparam = MaterialParam(scene.material, cfg, tuple(cfg.schedule[-1]), wrap_u, T, env_scale=env_scale0)
     if mvalues is None:
         mvalues = mparam.initial()
     try:
@@ -106,11 +110,13 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
             def objective(v, context):
                 problem, param, mparam = context
                 material = mparam.material(v["m"]) if "m" in v else None
-                return problem.loss(param.compose(v["x"]), shape, material)
+                env_scale = mparam.env_scale(v["m"]) if "m" in v else None
+                return problem.loss(param.compose(v["x"]), shape, material, env_scale)
             grads = partial_context(gradient_function(objective, freeze=problem.freezable), (problem, param, mparam))
             if cfg.optimizer == "adam":
+                warmup = cfg.material_warmup if (s == 0 and mparam.size) else 0
                 variables = _run_adam(grads, param, cfg, variables, start_it, stage_iters[s],
-                                      state["adam"] if resuming else None, record, save, T)
+                                      state["adam"] if resuming else None, record, save, T, warmup=warmup)
             else:
                 variables = {"x": _run_optimistix(grads, param, cfg, variables["x"], stage_iters[s], record, T)}
             coeffs = variables["x"]
@@ -123,30 +129,50 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
         bar.close()
     shape = tuple(cfg.schedule[-1])
     world = height * height_scale
-    fitted_material = mparam.material(T.Float(np.asarray(mvalues, np.float32))) if mparam.size else None
-    renders = problem.render_numpy(T.Float(height.ravel().astype(np.float32)), shape, fitted_material)
+    m_fitted = T.Float(np.asarray(mvalues, np.float32))
+    fitted_material = mparam.material(m_fitted) if mparam.size else None
+    fitted_env_scale = mparam.env_scale(m_fitted) if mparam.size else None
+    D_final = T.Float(height.ravel().astype(np.float32))
+    material_values = mparam.values(mvalues) if mparam.size else {}
+    if cfg.fit_albedo == "constant":        # projected out during the fit: solve it once more at the end
+        a, _ = problem.solve_albedo(D_final, shape, fitted_material, fitted_env_scale)
+        a_np = [float(np.array(c)[0]) for c in a]
+        fitted_material = replace(fitted_material or scene.material, albedo=tuple(a_np))
+        material_values["albedo"] = np.asarray(a_np)
+    renders = problem.render_numpy(D_final, shape, fitted_material, fitted_env_scale)
     metrics = {"final_loss": log[-1]["loss"] if log else None, "iterations": cfg.iterations,
                "seconds": time.perf_counter() - t_start, "optimizer": cfg.optimizer, "backend": cfg.backend,
                "observed_fraction": float(mask.mean()), "normal_model": cfg.normal_model, "scheme": cfg.scheme,
                "resolution": f"{shape[0]}x{shape[1]}", "levels": cfg.levels, **mparam.describe(np.asarray(mvalues), mask)}
+    if cfg.fit_albedo == "constant":
+        metrics["fitted_albedo"] = material_values["albedo"].tolist()
     if truth is not None:
         truth_f = resample(truth, shape, wrap_u, T)
         metrics.update(height_metrics(world, truth_f, mask))
-        metrics["normal_mae_deg"] = normal_mae_deg(
-            texel_normals(scene, world, cfg.normal_model, cfg.scheme, T),
-            texel_normals(scene, truth_f, cfg.normal_model, cfg.scheme, T), mask)
+        n_fit = texel_normals(scene, world, cfg.normal_model, cfg.scheme, T)
+        n_true = texel_normals(scene, truth_f, cfg.normal_model, cfg.scheme, T)
+        metrics["normal_mae_deg"] = normal_mae_deg(n_fit, n_true, mask)
+        if scene.surface.wrap_u:          # a lat-long map: the error by latitude, the caps apart
+            bands = latitude_table(world, truth_f, mask, n_fit, n_true)
+            caps = latitude_table(world, truth_f, mask, n_fit, n_true, bands=((90, 70), (-70, -90)))
+            metrics["latitude_bands"] = bands
+            metrics["polar_caps"] = {"observed_fraction": float(np.mean([c["observed_fraction"] for c in caps])),
+                                     "bands": caps}
     if not mask.any():
         metrics["warning"] = "no texel is observed: the targets constrain nothing (check lights and camera)"
-    return FitResult(height=world, observed=mask, log=log, metrics=metrics, renders=renders, coverage=coverage)
+    return FitResult(height=world, observed=mask, log=log, metrics=metrics, renders=renders, coverage=coverage,
+                     material=material_values)
 
 
 def partial_context(grads, context):
     return lambda variables: grads(variables, context)
 
 
-def _run_adam(grads, param, cfg, variables, start_it, n_iters, adam, record, save, T):
+def _run_adam(grads, param, cfg, variables, start_it, n_iters, adam, record, save, T, warmup=0):
     """Adam over named variables ('x': height coefficients, 'm': material unknowns); ``grads``
-    is a :func:`gradient_function`."""
+    is a :func:`gradient_function`. For the first ``warmup`` iterations only the material moves:
+    from a grey start, the first steps' residual is the material's, and a height free to move
+    then bends the normals to explain it, and keeps the bend (measured: README)."""
     from drjit.opt import Adam
     opt = Adam(lr=cfg.lr)
     for key, value in variables.items():
@@ -159,6 +185,8 @@ def _run_adam(grads, param, cfg, variables, start_it, n_iters, adam, record, sav
         while it < n_iters:
             # optionally decay the step to 1/10 over the stage: late steps polish
             opt.set_learning_rate(cfg.lr * 0.1 ** (it / max(n_iters - 1, 1)) if cfg.lr_decay else cfg.lr)
+            if "m" in variables:
+                opt.set_learning_rate(x=0.0 if it < warmup else None)
             values = {k: dr.detach(opt[k]) for k in variables}
             dr.make_opaque(values)          # evaluated, so a frozen loss sees the same layout every time
             loss, g = grads(values)

@@ -34,3 +34,31 @@ def normal_mae_deg(a, b, mask):
     if not mask.any():
         return None
     return float(angular_errors_deg(a, b)[mask].mean())
+
+
+LATITUDE_BANDS = ((90, 70), (70, 45), (45, 15), (15, -15), (-15, -45), (-45, -70), (-70, -90))
+
+
+def latitude_table(fit_world, true_world, observed, fit_normals, true_normals, bands=LATITUDE_BANDS):
+    """The error by latitude band of a lat-long map (row 0 at the pole +90), over the observed
+    texels of each band: how much of the band is observed, its height RMSE relative to the
+    spread over all observed texels (after the one gauge offset), its mean normal error. The
+    caps beyond 70 degrees are where the map is singular (p_u -> 0) and texels shrink."""
+    H = observed.shape[0]
+    lat = 90.0 - 180.0 * (np.arange(H) + 0.5) / H
+    diff = fit_world - true_world
+    if observed.any():
+        diff = diff - diff[observed].mean()
+        spread = float(true_world[observed].std())
+    else:
+        spread = 0.0
+    err = angular_errors_deg(fit_normals, true_normals)
+    rows = []
+    for hi, lo in bands:
+        in_band = ((lat <= hi) & (lat > lo))[:, None] & np.ones_like(observed)
+        m = in_band & observed
+        rows.append({"band_deg": f"{hi} to {lo}", "texels": int(in_band.sum()),
+                     "observed_fraction": float(m.sum() / max(in_band.sum(), 1)),
+                     "height_rel_rmse": float(np.sqrt(np.mean(diff[m] ** 2)) / spread) if m.any() and spread > 0 else None,
+                     "normal_mae_deg": float(err[m].mean()) if m.any() else None})
+    return rows

@@ -51,8 +51,8 @@ class MitsubaProblem(Objective):
             images.append(mi.render(ms, params, spp=self.cfg.spp, seed=seed))
         return images
 
-    def loss(self, values, shape, material=None):
-        if material is not None:
+    def loss(self, values, shape, material=None, env_scale=None):
+        if material is not None or env_scale is not None:
             raise BumpfitError("joint albedo / specular fitting is implemented for the shader backend only")
         from .objective import _residual_loss
         self.evaluations += 1
@@ -69,7 +69,7 @@ class MitsubaProblem(Objective):
     def render(self, values, shape, material=None):
         return self._render_all(values, shape, 10_000 + self.evaluations)
 
-    def render_numpy(self, values, shape, material=None):
+    def render_numpy(self, values, shape, material=None, env_scale=None):
         return [self.to_numpy(img) for img in self.render(values, shape, material)]
 
     def observation(self, shape, policy):

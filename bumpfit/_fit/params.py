@@ -72,52 +72,88 @@ class Pyramid:
 
 
 class MaterialParam:
-    """Albedo (constant or per texel of the final resolution) and specular lobe as one vector of
-    unknowns: log albedo (positive), ks through |.|, log shininess. Starts from grey 0.5, ks 0.05,
-    shininess 20 (or the scene's values for whatever is not fitted)."""
+    """The appearance unknowns as one vector: albedo (constant or per texel of the final
+    resolution; log, so positive), the specular lobe (ks through |.|, log shininess), a
+    dielectric coat's index (1 + exp(q)) and the environment's scale (log). Starts from grey
+    0.5, ks 0.05, shininess 20, index 1.5 and the scene's scale (and the scene's values for
+    whatever is not fitted).
 
-    def __init__(self, material, cfg, shape, wrap_u, T):
+    No exposure unknown: every term of the image is linear in the reflectances (albedo, ks, kr),
+    so a global exposure is absorbed by them; what the lights alone do not fix, the environment's
+    brightness relative to theirs, is the scale."""
+
+    def __init__(self, material, cfg, shape, wrap_u, T, env_scale=1.0):
         self.base, self.cfg, self.shape, self.wrap_u, self.T = material, cfg, tuple(shape), wrap_u, T
-        n_albedo = {"none": 0, "constant": 3, "texel": 3 * shape[0] * shape[1]}[cfg.fit_albedo]
+        self.base_env_scale = env_scale
+        # a constant albedo is solved for in closed form inside the loss (ShaderProblem.loss)
+        n_albedo = {"none": 0, "constant": 0, "texel": 3 * shape[0] * shape[1]}[cfg.fit_albedo]
         self.n_albedo = n_albedo
-        self.size = n_albedo + (2 if cfg.fit_specular else 0)
+        self.slots = {}
+        k = n_albedo
+        for name, n in (("specular", 2 if cfg.fit_specular else 0), ("ior", 1 if cfg.fit_ior else 0),
+                        ("env_scale", 1 if cfg.fit_env_scale else 0)):
+            if n:
+                self.slots[name] = k
+                k += n
+        self.size = k
 
     def initial(self):
         x = np.zeros(self.size)
         x[:self.n_albedo] = math.log(0.5)
-        if self.cfg.fit_specular:
-            x[self.n_albedo:] = (0.05, math.log(20.0))
+        if "specular" in self.slots:
+            x[self.slots["specular"]:self.slots["specular"] + 2] = (0.05, math.log(20.0))
+        if "ior" in self.slots:
+            x[self.slots["ior"]] = math.log(0.5)
+        if "env_scale" in self.slots:
+            x[self.slots["env_scale"]] = math.log(float(self.base_env_scale))
         return x
+
+    def _at(self, m, k):
+        return dr.gather(self.T.Float, m, k)
 
     def material(self, m):
         """A Material whose fitted fields are Dr.Jit expressions of m."""
-        T, cfg = self.T, self.cfg
-        albedo, ks, e = self.base.albedo, self.base.ks, self.base.shininess
-        if cfg.fit_albedo == "constant":
-            albedo = T.Array3(*(dr.exp(dr.gather(T.Float, m, c)) for c in range(3)))
-        elif cfg.fit_albedo == "texel":
+        cfg = self.cfg
+        albedo, ks, e, ior = self.base.albedo, self.base.ks, self.base.shininess, self.base.ior
+        if cfg.fit_albedo == "texel":
             albedo = AlbedoTexture(self, m)
-        if cfg.fit_specular:
-            ks = dr.abs(dr.gather(T.Float, m, self.n_albedo))
-            e = dr.exp(dr.gather(T.Float, m, self.n_albedo + 1))
-        return _material(albedo, ks, e, self.base.kr)
+        if "specular" in self.slots:
+            ks = dr.abs(self._at(m, self.slots["specular"]))
+            e = dr.exp(self._at(m, self.slots["specular"] + 1))
+        if "ior" in self.slots:
+            ior = 1.0 + dr.exp(self._at(m, self.slots["ior"]))
+        return Material(albedo=albedo, ks=ks, shininess=e, kr=self.base.kr, ior=ior)
 
-    def describe(self, m_np, observed):
+    def env_scale(self, m):
+        """The environment's scale as a Dr.Jit expression of m, or None when it is not fitted."""
+        return dr.exp(self._at(m, self.slots["env_scale"])) if "env_scale" in self.slots else None
+
+    def values(self, m_np):
+        """The fitted values: albedo ((3,) or (H, W, 3)), ks, shininess, ior, env_scale."""
+        m_np = np.asarray(m_np, float)
         out = {}
-        if self.cfg.fit_albedo == "constant":
-            out["fitted_albedo"] = np.exp(m_np[:3]).tolist()
-        elif self.cfg.fit_albedo == "texel":
-            per_texel = np.exp(m_np[:self.n_albedo]).reshape(-1, 3)
-            keep = observed.ravel() if observed.any() else np.ones(len(per_texel), bool)
-            out["fitted_albedo_mean_observed"] = per_texel[keep].mean(0).tolist()
-        if self.cfg.fit_specular:
-            out["fitted_ks"] = float(abs(m_np[self.n_albedo]))
-            out["fitted_shininess"] = float(np.exp(m_np[self.n_albedo + 1]))
+        if self.cfg.fit_albedo == "texel":
+            out["albedo"] = np.exp(m_np[:self.n_albedo]).reshape(*self.shape, 3)
+        if "specular" in self.slots:
+            out["ks"] = float(abs(m_np[self.slots["specular"]]))
+            out["shininess"] = float(np.exp(m_np[self.slots["specular"] + 1]))
+        if "ior" in self.slots:
+            out["ior"] = float(1.0 + np.exp(m_np[self.slots["ior"]]))
+        if "env_scale" in self.slots:
+            out["env_scale"] = float(np.exp(m_np[self.slots["env_scale"]]))
         return out
 
-
-def _material(albedo, ks, shininess, kr):
-    return Material(albedo=albedo, ks=ks, shininess=shininess, kr=kr)
+    def describe(self, m_np, observed):
+        v = self.values(m_np)
+        out = {}
+        if self.cfg.fit_albedo == "texel":
+            per_texel = v["albedo"].reshape(-1, 3)
+            keep = observed.ravel() if observed.any() else np.ones(len(per_texel), bool)
+            out["fitted_albedo_mean_observed"] = per_texel[keep].mean(0).tolist()
+        for key in ("ks", "shininess", "ior", "env_scale"):
+            if key in v:
+                out[f"fitted_{key}"] = v[key]
+        return out
 
 
 class AlbedoTexture:

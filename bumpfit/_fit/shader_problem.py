@@ -89,6 +89,30 @@ def view_samples(hits, camera, T, pixel_mask=None) -> ViewSamples:
     return ViewSamples(pixels=pixels, samples=samples, surface_pixels=len(pixels), whole_pixels=int(whole.sum()))
 
 
+def _broadcast(v, width, T):
+    """A one-element Dr.Jit value as a ``width``-lane copy, by a gather: adding it to a wide
+    array instead would resize the unevaluated value itself in place (seen here), which breaks
+    the next view of another width."""
+    return dr.gather(type(v), v, dr.zeros(T.UInt, width))
+
+
+def _spread(scene, width, T):
+    """The scene with its material's Dr.Jit scalars (fitted ks, shininess, index, albedo) and the
+    environment's fitted scale spread to the lanes once: each use of a one-element
+    differentiable value in a wide expression otherwise costs the backward pass a reduction of
+    its own (measured: 4x slower with a fitted index)."""
+    from dataclasses import fields
+    m = scene.material
+    changes = {f.name: _broadcast(getattr(m, f.name), width, T) for f in fields(m)
+               if isinstance(getattr(m, f.name), dr.ArrayBase) and dr.width(getattr(m, f.name)) == 1}
+    if changes:
+        scene = replace(scene, material=replace(m, **changes))
+    env = scene.environment
+    if env is not None and isinstance(env.scale, dr.ArrayBase) and dr.width(env.scale) == 1:
+        scene = replace(scene, environment=env.with_frame(scale=_broadcast(env.scale, width, T)))
+    return scene
+
+
 @dataclass
 class View:
     """One camera's share of the problem: its scene (camera, environment turned with the
@@ -160,22 +184,25 @@ class ShaderProblem(Objective):
     def height_field(self, values, shape):
         return HeightField.from_values(values, shape, self.height_scale, self.wrap_u, T=self.T)
 
-    def _with(self, view, values, shape, material):
+    def _with(self, view, values, shape, material, env_scale=None):
         scene = replace(view.scene, height=self.height_field(values, shape))
+        if env_scale is not None:
+            scene = replace(scene, environment=scene.environment.with_frame(scale=env_scale))
         return replace(scene, material=material) if material is not None else scene
 
-    def render(self, values, shape, material=None):
+    def render(self, values, shape, material=None, env_scale=None):
         """Full-frame images under every light, in the targets' order (for outputs)."""
         out = [None] * sum(len(v.images) for v in self.views)
         for v in self.views:
-            imgs = render(self._with(v, values, shape, material), normal_model=self.cfg.normal_model,
+            scene = _spread(self._with(v, values, shape, material, env_scale), dr.width(v.hits.hit), self.T)
+            imgs = render(scene, normal_model=self.cfg.normal_model,
                           scheme=self.cfg.scheme, lights=v.lights, hits=v.hits, T=self.T, env_options=self.cfg.env)
             for k, img in zip(v.images, imgs):
                 out[k] = to_numpy(img, v.scene.camera)
         return out
 
-    def render_numpy(self, values, shape, material=None):
-        return self.render(values, shape, material)
+    def render_numpy(self, values, shape, material=None, env_scale=None):
+        return self.render(values, shape, material, env_scale)
 
     def observation(self, shape, policy):
         """Union over views of the observed texels, and the coverage map: per texel, how many
@@ -188,18 +215,51 @@ class ShaderProblem(Objective):
             coverage += count
         return mask, coverage
 
-    def pixel_radiance(self, view, scene):
-        """Per lane and light of one view: the pixel's mean radiance (Array3 over the lanes)."""
+    def pixel_radiance(self, view, scene, split=False):
+        """Per lane and light of one view: the pixel's mean radiance (Array3 over the lanes).
+        With ``split``, two lists: the diffuse part per unit albedo and the rest (lobe, mirror),
+        so that a constant albedo can be solved for in closed form (see ``loss``)."""
         T, cfg = self.T, self.cfg
-        sums = [0.0] * len(view.device_lights)
+        scene = _spread(scene, view.samples.surface_pixels, T)
+        m = scene.material
+        if split:
+            parts = [replace(scene, material=replace(m, albedo=(1.0, 1.0, 1.0), ks=0.0, kr=0.0)),
+                     replace(scene, material=replace(m, albedo=(0.0, 0.0, 0.0)))]
+        else:
+            parts = [replace(scene, material=m)]
+        sums = [[0.0] * len(view.device_lights) for _ in parts]
         for hs in view.samples.samples:
             normal, _ = shade_normals(scene, hs, T, cfg.normal_model, cfg.scheme)
-            env = environment_term(scene, hs, normal, T, cfg.env)
-            for k, light in enumerate(view.device_lights):
-                rad = shade(scene, hs, normal, light, T)
-                sums[k] = sums[k] + (rad + env if env is not None else rad)
+            for p, part in enumerate(parts):
+                env = environment_term(part, hs, normal, T, cfg.env)
+                if env is not None and split and p == 1:
+                    env = dr.select(hs.hit, env, 0.0)       # (all lanes hit: the background is never here)
+                for k, light in enumerate(view.device_lights):
+                    rad = shade(part, hs, normal, light, T)
+                    sums[p][k] = sums[p][k] + (rad + env if env is not None else rad)
         n = len(view.samples.samples)
-        return [s / n for s in sums]
+        out = [[s / n for s in row] for row in sums]
+        return out if split else out[0]
+
+    def solve_albedo(self, values, shape, material=None, env_scale=None):
+        """The constant RGB albedo that best explains the targets (linear least squares, per
+        channel), given the height and the rest of the material: the images are a S + R with S
+        the diffuse shading per unit albedo, so a = sum (T - R) S / sum S^2. Returns it and,
+        per view, the split radiance."""
+        num, den, split = [0.0] * 3, [0.0] * 3, []
+        for view in self.views:
+            if not view.samples.surface_pixels:
+                split.append(None)
+                continue
+            S, R = self.pixel_radiance(view, self._with(view, values, shape, material, env_scale), split=True)
+            split.append((S, R))
+            for s_k, r_k, t_k in zip(S, R, view.targets):
+                for c in range(3):
+                    num[c] = num[c] + dr.sum((t_k[c] - r_k[c]) * s_k[c])
+                    den[c] = den[c] + dr.sum(s_k[c] * s_k[c])
+        T = self.T
+        albedo = T.Array3(*(dr.fmax(n_ / dr.maximum(d_, 1e-30), 1e-4) for n_, d_ in zip(num, den)))
+        return albedo, split
 
     def residuals(self, images, targets):
         """Per image of a view, model minus target. With ``shared_weight`` w < 1 and several
@@ -215,14 +275,26 @@ class ShaderProblem(Objective):
         mean = sum(res[1:], res[0]) / K
         return [r - (1.0 - w) * mean for r in res]
 
-    def loss(self, values, shape, material=None):
+    def loss(self, values, shape, material=None, env_scale=None):
+        """The image loss over every view plus the smoothness prior. With a constant albedo to
+        recover (cfg.fit_albedo == "constant"), it is eliminated in closed form each evaluation
+        (variable projection): joint descent on it and the height was slow, the albedo's error
+        bending the normals for hundreds of iterations (measured: README)."""
         cfg = self.cfg
         data = 0.0
-        for view in self.views:
+        projected = cfg.fit_albedo == "constant"
+        if projected:
+            albedo, split = self.solve_albedo(values, shape, material, env_scale)
+        for v_index, view in enumerate(self.views):
             if not view.samples.surface_pixels:
                 continue
             per_lane = 0.0
-            for r in self.residuals(self.pixel_radiance(view, self._with(view, values, shape, material)), view.targets):
+            if projected:
+                S, R = split[v_index]
+                images = [albedo * s_k + r_k for s_k, r_k in zip(S, R)]
+            else:
+                images = self.pixel_radiance(view, self._with(view, values, shape, material, env_scale))
+            for r in self.residuals(images, view.targets):
                 for c in range(3):
                     per_lane = per_lane + _residual_loss(r[c], cfg.loss, cfg.huber_delta)
             data = data + dr.sum(per_lane)

@@ -35,7 +35,8 @@ from .._scene.serialize import (camera_from_json, camera_to_json, check_keys, en
 
 MANIFEST = "manifest.json"
 VERSIONS = (1, 2)
-MANIFEST_KEYS = {"format", "version", "scene", "normal_model", "scheme", "height", "true_height", "images"}
+MANIFEST_KEYS = {"format", "version", "scene", "normal_model", "scheme", "height", "true_height", "images",
+                 "true_material", "renderer"}
 IMAGE_KEYS = {"file", "light", "angle_deg", "camera", "environment_to_world", "view"}
 HEIGHT_KEYS = {"shape", "scale"}
 ENVIRONMENT_FILE = "environment.exr"
@@ -56,6 +57,9 @@ class Targets:
     cameras: list = None         # per image: its own Camera, or None for the scene's
     env_rotations: list = None   # per image: the environment's 4 x 4 to_world, or None for the scene's
     views: list = None           # per image: the view index the manifest gives, or None
+    material_known: bool = True  # the manifest states the material (else the fit recovers it)
+    true_material: dict = None   # what rendered the targets, when the manifest says (for reports only)
+    renderer: dict = None        # how they were rendered (for reports only)
 
     @property
     def multi_view(self):
@@ -63,7 +67,7 @@ class Targets:
 
 
 def write_targets(folder, scene, lights, images, angles, height_shape, height_scale, normal_model, scheme,
-                  true_height=None, cameras=None, env_rotations=None, views=None):
+                  true_height=None, cameras=None, env_rotations=None, views=None, renderer=None):
     folder = Path(folder)
     entries = []
     n = len(images)
@@ -93,6 +97,10 @@ def write_targets(folder, scene, lights, images, angles, height_shape, height_sc
     if true_height is not None:
         write_exr(folder / "height_true.exr", true_height)
         manifest["true_height"] = "height_true.exr"
+    if getattr(scene, "target_bsdf", None) is not None:
+        manifest["true_material"] = scene.target_bsdf.describe(scene.material.albedo)
+    if renderer:
+        manifest["renderer"] = renderer
     write_json(folder / MANIFEST, manifest)
 
 
@@ -172,4 +180,6 @@ def load_targets(folder) -> Targets:
     return Targets(scene=scene, lights=lights, images=images, angles=angles, height_shape=shape,
                    height_scale=scale, normal_model=str(m.get("normal_model", "tangent")),
                    scheme=str(m.get("scheme", "bilinear")), true_height=truth, folder=folder,
-                   cameras=cameras, env_rotations=rotations, views=views)
+                   cameras=cameras, env_rotations=rotations, views=views,
+                   material_known="material" in m.get("scene", {}), true_material=m.get("true_material"),
+                   renderer=m.get("renderer"))

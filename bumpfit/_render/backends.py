@@ -28,6 +28,9 @@ def render_scene(scene, backend="shader", normal_model="tangent", scheme="biline
     together, the path tracer picks one emitter per sample, and that choice puts noise of
     about 1 / sqrt(spp / emitters) on every light's share; ``"joint"`` keeps that."""
     import numpy as np
+    if backend == "shader" and getattr(scene, "target_bsdf", None) is not None:
+        raise BumpfitError(f"Mitsuba's {scene.target_bsdf.type} is not a material the shader models; "
+                           "render it with --backend mitsuba")
     if backend == "shader":
         from .shader import render, to_numpy
         ss = max(1, math.ceil(math.sqrt(spp)))

@@ -189,6 +189,48 @@ def phong_bands(order: int, exponents) -> np.ndarray:
     return (P * w) @ (mu[:, None] ** e[None]) * (e + 1)[None]
 
 
+COAT_IORS = np.linspace(1.0, 3.0, 41)
+_COAT = {}
+
+
+def coat_band_table(order: int) -> np.ndarray:
+    """(len(COAT_IORS), order + 1): B_l(ior) / A_l, the Funk-Hecke factors of the coated
+    diffuse kernel mu t(mu) / t(1) over those of the clamped cosine (bands where A_l = 0 get 1)."""
+    if order not in _COAT:
+        from .brdf import transmittance
+        x, w = np.polynomial.legendre.leggauss(256)
+        mu, w = 0.5 * (x + 1), 0.5 * w
+        P = [np.ones_like(mu), mu]
+        for l in range(2, order + 1):
+            P.append(((2 * l - 1) * mu * P[-1] - (l - 1) * P[-2]) / l)
+        P = np.stack(P[:order + 1])
+        A = np.array([clamped_cosine_band(l) for l in range(order + 1)])
+        rows = []
+        for n in COAT_IORS:
+            t1 = 1.0 - ((n - 1) / (n + 1)) ** 2
+            B = 2 * np.pi * (P * (w * mu * transmittance(mu, n) / t1)).sum(1)
+            rows.append(np.where(A != 0, B / np.where(A != 0, A, 1.0), 1.0))
+        _COAT[order] = np.stack(rows)
+    return _COAT[order]
+
+
+def coat_band_ratios(order, ior, T):
+    """Per band, B_l / A_l at ``ior``: linear in ior between the table's entries."""
+    table = coat_band_table(order)
+    step = COAT_IORS[1] - COAT_IORS[0]
+    if not isinstance(ior, dr.ArrayBase):
+        f = np.clip((float(ior) - COAT_IORS[0]) / step, 0, len(COAT_IORS) - 1.0001)
+        i = int(f)
+        return list((1 - (f - i)) * table[i] + (f - i) * table[i + 1])
+    f = dr.clip((ior - float(COAT_IORS[0])) / float(step), 0.0, len(COAT_IORS) - 1.0001)
+    i = dr.floor(f)
+    t = f - i
+    flat = T.Float(table.astype(np.float64 if T.double else np.float32).ravel())
+    idx = T.UInt(i) * (order + 1)
+    return [dr.lerp(dr.gather(T.Float, flat, idx + l), dr.gather(T.Float, flat, idx + order + 1 + l), t)
+            for l in range(order + 1)]
+
+
 _ALBEDO = {}
 
 
@@ -343,6 +385,7 @@ class EnvironmentLighting:
         bands = [clamped_cosine_band(l) for l in range(options.sh_order + 1) for _ in range(2 * l + 1)]
         self.irradiance_coefficients = coeffs * np.asarray(bands)[:, None]      # A_l L_lm, (K, 3)
         self.sh_used = [k for k, a in enumerate(bands) if a != 0]              # odd bands > 1 vanish
+        self.sh_band = [l for l in range(options.sh_order + 1) for _ in range(2 * l + 1)]
         self.sh = [_opaque3(self.irradiance_coefficients[k], self.T) for k in self.sh_used]
         self.sky = sky
         self._glossy = {}
@@ -391,13 +434,20 @@ class EnvironmentLighting:
             self._glossy[rows] = LatLongEnvironment(downsample_latlong(self.sky, rows).astype(np.float32), T=self.T)
         return self._glossy[rows]
 
-    def irradiance(self, n):
-        """Diffuse irradiance of the sky at world normals n (unscaled), clamped at zero."""
+    def irradiance(self, n, ior=None):
+        """Diffuse irradiance of the sky at world normals n (unscaled), clamped at zero. With a
+        coat's ``ior``, the sky weighted by t(n . w) / t(1) as well: the kernel mu t(mu) / t(1)
+        in place of the clamped cosine, its bands interpolated in ior from a table."""
         local = self.env.to_local(n)
         basis = sh_basis(local.x, local.y, local.z, self.options.sh_order)
         e = 0.0
+        if ior is None:
+            for k, c in zip(self.sh_used, self.sh):
+                e = e + basis[k] * c
+            return dr.fmax(e, 0.0)
+        ratios = coat_band_ratios(self.options.sh_order, ior, self.T)       # per band l: B_l(ior) / A_l
         for k, c in zip(self.sh_used, self.sh):
-            e = e + basis[k] * c
+            e = e + basis[k] * c * ratios[self.sh_band[k]]
         return dr.fmax(e, 0.0)
 
     def glossy(self, n, n_geo, v, ks, shininess, pixel_id, sub_sample=0, samples_per_pixel=1, rows=None):

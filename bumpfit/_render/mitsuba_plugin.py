@@ -23,7 +23,7 @@ def _plugin_class():
     import mitsuba as mi
     from .._scene.height import HeightField, procedural_height
     from .._scene.normals import perturbed_normal
-    from .shader import brdf_cos
+    from .brdf import brdf_cos
     from .._scene.environment import reflect
     from .._base.backend import array_namespace
 
@@ -42,6 +42,7 @@ def _plugin_class():
             self.ks = props.get("ks", 0.0)
             self.shininess = props.get("shininess", 32.0)
             self.kr = props.get("kr", 0.0)
+            self.ior = props.get("ior", 0.0) or None        # 0: no coat (Lambert)
             self.shape = None
             self.height = None
             if "height" in props:          # a nested bitmap texture
@@ -78,7 +79,7 @@ def _plugin_class():
             normal, ref = self._normal(si)
             wi_world = si.to_world(si.wi)
             ok = active & (dr.dot(ref, wo_world) > 0) & (dr.dot(ref, wi_world) > 0)
-            value = brdf_cos(normal, wo_world, wi_world, self.albedo, self.ks, self.shininess)
+            value = brdf_cos(normal, wo_world, wi_world, self.albedo, self.ks, self.shininess, self.ior)
             return dr.select(ok, value, 0.0), normal
 
         def _delta_prob(self):
@@ -158,9 +159,11 @@ def bsdf_dict(scene, normal_model: str = "tangent", scheme: str = "bilinear") ->
     surface = scene.surface
     radius = surface.radius if isinstance(surface, Sphere) else 0.0
     base = {"type": PLUGIN, "albedo": {"type": "rgb", "value": albedo.tolist()}, "ks": float(m.ks),
-            "shininess": float(m.shininess), "kr": float(m.kr), "radius": float(radius),
+            "shininess": float(m.shininess), "kr": float(m.kr), "ior": float(m.ior or 0.0), "radius": float(radius),
             "orientation": float(surface.orientation), "normal_model": normal_model, "scheme": scheme}
     h = scene.height
+    if getattr(scene, "target_bsdf", None) is not None:
+        return _mitsuba_material(scene.target_bsdf, albedo, h)
     if h is None:
         return base
     if not isinstance(h, HeightField):
@@ -171,6 +174,26 @@ def bsdf_dict(scene, normal_model: str = "tangent", scheme: str = "bilinear") ->
         nested = dict(base)
         return {"type": "bumpmap", "scale": h.scale, "texture": tex, "bsdf": nested}
     return dict(base, height=tex, scale=h.scale)
+
+
+def _mitsuba_material(spec, albedo, height):
+    """One of Mitsuba's own BSDFs (see MitsubaMaterial) over its built-in bumpmap of the height,
+    with the shadow-terminator softening and the normal flipping off, so that the bump is the
+    textbook tangent-plane one (measured: they differ by 5e-8 with these off)."""
+    from .._scene.height import HeightField
+    reflectance = {"type": "rgb", "value": [float(a) for a in albedo]}
+    if spec.type == "diffuse":
+        inner = {"type": "diffuse", "reflectance": reflectance}
+    else:
+        inner = {"type": "roughplastic", "distribution": "ggx", "alpha": float(spec.alpha),
+                 "int_ior": float(spec.int_ior), "ext_ior": 1.0, "diffuse_reflectance": reflectance}
+    if height is None:
+        return inner
+    if not isinstance(height, HeightField):
+        raise BumpfitError("Mitsuba's bumpmap needs a sampled height field")
+    tex = {"type": "bitmap", "bitmap": _bitmap(height.numpy()), "raw": True, "filter_type": "bilinear"}
+    return {"type": "bumpmap", "scale": float(height.scale), "texture": tex, "bsdf": inner,
+            "use_shadowing_function": False, "flip_invalid_normals": False}
 
 
 def scene_dict(scene, normal_model="tangent", scheme="bilinear", integrator="direct", max_depth=3) -> dict:

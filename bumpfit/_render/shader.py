@@ -18,6 +18,7 @@ import drjit as dr
 import numpy as np
 
 from .._scene.environment import reflect
+from .brdf import brdf_cos, transmittance
 from .._base.errors import BumpfitError
 from .._scene.normals import MODELS, perturbed_normal
 from .._scene.scene import DirectionalLight, PointLight
@@ -111,19 +112,6 @@ def shade_normals(scene, hits, T, normal_model="tangent", scheme="bilinear", nor
     return normal, hits.hit & (dr.dot(normal, -hits.d) <= 0)
 
 
-def brdf_cos(normal, l, v, albedo, ks: float, shininess: float):
-    """f(l, v) max(n . l, 0) for Lambert + normalised Blinn-Phong about the unit normal."""
-    ndl = dr.fmax(dr.dot(normal, l), 0.0)
-    value = albedo * (ndl / math.pi)
-    if isinstance(ks, dr.ArrayBase) or ks:
-        h = l + v
-        h = h * dr.rsqrt(dr.maximum(dr.squared_norm(h), 1e-20))   # l = -v gives h = 0: no NaN
-        ndh = dr.fmax(dr.dot(normal, h), 0.0)
-        spec = ks * (shininess + 8) / (8 * math.pi) * dr.power(ndh, shininess) * ndl
-        value += dr.select(dr.dot(normal, v) > 0, spec, 0.0)
-    return value
-
-
 def light_at(light, p, T):
     """Unit direction towards the light and the irradiance it delivers (normal incidence)."""
     if isinstance(light, PointLight):
@@ -141,7 +129,7 @@ def shade(scene, hits, normal, light, T):
     l, E = light_at(light, sp.p, T)
     lit = hits.hit & (dr.dot(sp.n, l) > 0)                    # the base surface's attached shadow
     m = scene.material
-    value = brdf_cos(normal, l, -hits.d, _albedo(m, sp.uv, T), m.ks, m.shininess)
+    value = brdf_cos(normal, l, -hits.d, _albedo(m, sp.uv, T), m.ks, m.shininess, m.ior)
     return dr.select(lit, value * E, 0.0)
 
 
@@ -158,7 +146,12 @@ def environment_term(scene, hits, normal, T, options=None):
     light = lighting_of(env, options)
     scale = env.scale
     albedo = _albedo(m, sp.uv, T)
-    radiance = albedo * light.irradiance(normal) * (scale / math.pi)
+    if m.ior is None:
+        radiance = albedo * light.irradiance(normal) * (scale / math.pi)
+    else:   # the coat weighs the sky by t(n . w) on the way in and t(n . v) on the way out
+        t1 = 1.0 - ((m.ior - 1.0) / (m.ior + 1.0)) ** 2
+        outgoing = transmittance(dr.fmax(dr.dot(normal, v), 0.0), m.ior) / t1
+        radiance = albedo * light.irradiance(normal, m.ior) * (outgoing * scale / math.pi)
     for sun in light.suns:
         radiance = radiance + shade(scene, hits, normal, DirectionalLight(sun.direction, sun.irradiance * scale), T)
     if isinstance(m.ks, dr.ArrayBase) or m.ks:

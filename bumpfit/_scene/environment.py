@@ -111,9 +111,11 @@ class _Rotated:
         """The same map with another rotation and/or scale (the lighting terms are recomputed)."""
         clone = self.__class__.__new__(self.__class__)
         clone.__dict__.update(self.__dict__)
-        cache = self._lighting
+        cache, framed = self._lighting, self._framed
         clone._init_frame(self.rotation if to_world is None else to_world, self.scale if scale is None else scale)
         clone._lighting = cache             # shared: the terms depend on neither the frame nor the scale
+        if np.array_equal(clone.rotation, self.rotation):
+            clone._framed = framed          # ... and a rescaled copy sees them through the same frame
         return clone
 
 

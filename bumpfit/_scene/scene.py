@@ -20,15 +20,22 @@ class Material:
 
     albedo: RGB (3,) constant, or an (H, W, 3) texture over (u, v).
     ks, shininess: f_s = ks (e + 8) / (8 pi) max(n . h, 0)^e.  kr: weight of env(reflect(-v, n)).
+    ior: None for Lambert's diffuse term, or the refractive index of a dielectric coat (plastic,
+    paint, a fruit's waxy skin): the diffuse light then passes the coat twice, Lambert times
+    t(n . l) t(n . v) / t(1)^2 with t = 1 - F the Fresnel transmittance (normalised so that the
+    albedo keeps its meaning at normal incidence), which is how Mitsuba's plastic BSDFs darken
+    towards grazing angles.
     """
     albedo: object = (0.8, 0.8, 0.8)
     ks: float = 0.0
     shininess: float = 32.0
     kr: float = 0.0
+    ior: object = None
 
     def __post_init__(self):
         import drjit as dr
-        if any(isinstance(v, dr.ArrayBase) for v in (self.albedo, self.ks, self.shininess)):
+        if hasattr(self.albedo, "eval_rgb") or any(isinstance(v, dr.ArrayBase) for v in
+                                                   (self.albedo, self.ks, self.shininess, self.kr, self.ior)):
             return          # differentiable parameters being optimised or checked: not user input
         a = np.asarray(self.albedo, dtype=float)
         if not (a.shape == (3,) or (a.ndim == 3 and a.shape[2] == 3)):
@@ -37,6 +44,36 @@ class Material:
             raise BumpfitError("albedo must be finite and non-negative")
         if self.ks < 0 or self.kr < 0 or not self.shininess > 0:
             raise BumpfitError("ks and kr must be >= 0 and shininess > 0")
+        if self.ior is not None and not (1.0 <= float(self.ior) < 4.0):
+            raise BumpfitError(f"a coat's refractive index must lie in [1, 4), got {self.ior}")
+
+
+MITSUBA_MATERIALS = ("diffuse", "roughplastic")
+
+
+@dataclass
+class MitsubaMaterial:
+    """A material bumpfit does not model, for targets: one of Mitsuba's own BSDFs over Mitsuba's
+    built-in ``bumpmap`` of the scene's height (so that the fit's Blinn-Phong is wrong the way it
+    is wrong on a photograph). ``roughplastic``: GGX microfacets of roughness ``alpha`` on a
+    dielectric coat of index ``int_ior`` over a diffuse base of the scene material's albedo."""
+    type: str = "roughplastic"
+    alpha: float = 0.15
+    int_ior: float = 1.49
+
+    def __post_init__(self):
+        if self.type not in MITSUBA_MATERIALS:
+            raise BumpfitError(f"unknown Mitsuba material {self.type!r}; choose from {', '.join(MITSUBA_MATERIALS)}")
+        if not (0.001 <= self.alpha <= 1.0) or not (1.0 < self.int_ior < 4.0):
+            raise BumpfitError(f"roughplastic needs alpha in [0.001, 1] and an index in (1, 4), got {self.alpha}, "
+                               f"{self.int_ior}")
+
+    def describe(self, albedo) -> dict:
+        d = {"type": self.type, "diffuse_reflectance": [float(a) for a in np.asarray(albedo, float)],
+             "bumpmap": "Mitsuba's built-in (shadowing function and flipping off)"}
+        if self.type == "roughplastic":
+            d.update(distribution="ggx", alpha=float(self.alpha), int_ior=float(self.int_ior))
+        return d
 
 
 @dataclass
@@ -107,3 +144,4 @@ class Scene:
     camera: Camera = field(default_factory=Camera)
     environment: object = None             # LatLongEnvironment / CubeMapEnvironment / None
     name: str = "scene"
+    target_bsdf: object = None             # MitsubaMaterial: Mitsuba renders it instead of bumpfit's material

@@ -13,7 +13,7 @@ from .._base.errors import BumpfitError
 
 SURFACE_KEYS = {"sphere": {"type", "center", "radius", "pole", "seam"},
                 "quad": {"type", "center", "normal", "up", "half_size"}}
-MATERIAL_KEYS = {"albedo", "ks", "shininess", "kr"}
+MATERIAL_KEYS = {"albedo", "ks", "shininess", "kr", "ior"}
 CAMERA_KEYS = {"origin", "target", "up", "fov", "width", "height", "orthographic", "ortho_half_width"}
 LIGHT_KEYS = {"point": {"type", "position", "intensity"}, "directional": {"type", "direction", "irradiance"}}
 ENVIRONMENT_KEYS = {"file", "scale", "to_world"}
@@ -43,12 +43,16 @@ def scene_to_json(scene) -> dict:
     else:
         raise BumpfitError(f"cannot serialise surface {type(s).__name__}")
     m, c = scene.material, scene.camera
+    out = {"surface": surface, "camera": camera_to_json(c)}
+    if getattr(scene, "target_bsdf", None) is not None:
+        return out              # a material bumpfit does not model: the manifest leaves it unknown
     albedo = np.asarray(m.albedo, float)
     if albedo.shape != (3,):
         raise BumpfitError("target manifests support a constant albedo only")
-    return {"surface": surface,
-            "material": {"albedo": _f(albedo), "ks": float(m.ks), "shininess": float(m.shininess), "kr": float(m.kr)},
-            "camera": camera_to_json(c)}
+    out["material"] = {"albedo": _f(albedo), "ks": float(m.ks), "shininess": float(m.shininess), "kr": float(m.kr)}
+    if m.ior is not None:
+        out["material"]["ior"] = float(m.ior)
+    return out
 
 
 def light_to_json(light) -> dict:
@@ -135,19 +139,25 @@ def scene_from_json(d, where="manifest", folder=None, T=None):
     from .scene import Material, Scene
     check_keys(d, SCENE_KEYS, f"{where} scene")
     try:
-        s, m, c = d["surface"], d["material"], d["camera"]
+        s, c = d["surface"], d["camera"]
+        m = d.get("material")
         if not isinstance(s, dict) or s.get("type") not in SURFACE_KEYS:
             raise BumpfitError(f"{where}: unknown surface type {s.get('type') if isinstance(s, dict) else s!r}")
         check_keys(s, SURFACE_KEYS[s["type"]], f"{where} surface")
-        check_keys(m, MATERIAL_KEYS, f"{where} material")
+        if m is not None:
+            check_keys(m, MATERIAL_KEYS, f"{where} material")
         if s["type"] == "sphere":
             surface = Sphere(center=_vec(s, "center", 3, where), radius=float(s["radius"]),
                              pole=_vec(s, "pole", 3, where), seam=_vec(s, "seam", 3, where))
         else:
             surface = Quad(center=_vec(s, "center", 3, where), normal=_vec(s, "normal", 3, where),
                            up=_vec(s, "up", 3, where), half_size=_vec(s, "half_size", 2, where))
-        material = Material(albedo=_vec(m, "albedo", 3, where), ks=float(m.get("ks", 0)),
-                            shininess=float(m.get("shininess", 32)), kr=float(m.get("kr", 0)))
+        if m is None:           # unknown: the fit recovers it (a neutral start)
+            material = Material(albedo=(0.5, 0.5, 0.5), ks=0.0, shininess=20.0)
+        else:
+            material = Material(albedo=_vec(m, "albedo", 3, where), ks=float(m.get("ks", 0)),
+                                shininess=float(m.get("shininess", 32)), kr=float(m.get("kr", 0)),
+                                ior=None if m.get("ior") is None else float(m["ior"]))
     except (KeyError, TypeError, ValueError, AttributeError) as e:
         raise BumpfitError(f"{where}: the scene description is incomplete or malformed ({type(e).__name__}: {e})") from None
     camera = camera_from_json(c, where)
