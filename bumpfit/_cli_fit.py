@@ -40,6 +40,12 @@ def add_fit_options(p, positive_int, finite_float, iterations):
     p.add_argument("--levels", type=positive_int, default=d.levels,
                    help=f"pyramid levels of the height parametrisation; 1 = plain texels (default {d.levels})")
     p.add_argument("--spp", type=positive_int, default=d.spp, help="Mitsuba backend samples per pixel")
+    p.add_argument("--lobe", choices=("phong", "ggx"), default=None,
+                   help="the specular lobe fitted with --fit-specular or an unknown material (default: ggx for "
+                        "an unknown material, whose highlights come from a real BSDF; phong otherwise)")
+    p.add_argument("--min-view-cos", type=float, default=d.min_view_cos, metavar="C",
+                   help="shader: leave pixels seen at n . v below C (grazing) out of the loss "
+                        f"(default {d.min_view_cos})")
     p.add_argument("--supersample", type=positive_int, default=d.supersample, metavar="N",
                    help=f"shader: N x N samples per pixel, as the targets' pixels average their area (default {d.supersample})")
     p.add_argument("--env-glossy", choices=("prefiltered", "sampled", "quadrature"), default=d.env.glossy,
@@ -60,10 +66,11 @@ def config_from_args(args, height_shape, normal_model, scheme, material_known=Tr
     H, W = height_shape
     schedule = parse_schedule(args.schedule) if args.schedule else ((H, W),)
     unknown = not material_known
+    d_lobe = FitConfig().lobe
     return FitConfig(optimizer=args.optimizer, iterations=args.iterations, schedule=schedule, lr=args.lr,
                      smoothness=args.smoothness, loss=args.loss, shared_weight=args.shared_weight, backend=args.backend,
                      normal_model=args.normal_model or normal_model, scheme=args.scheme or scheme,
-                     spp=args.spp, supersample=args.supersample, checkpoint_every=args.checkpoint_every, levels=args.levels,
+                     spp=args.spp, supersample=args.supersample, min_view_cos=args.min_view_cos, lobe=args.lobe or ('ggx' if unknown else d_lobe), checkpoint_every=args.checkpoint_every, levels=args.levels,
                      fit_albedo=args.fit_albedo if (args.fit_albedo != "none" or not unknown) else "constant",
                      fit_specular=args.fit_specular or unknown, fit_ior=args.fit_ior or unknown,
                      fit_env_scale=args.fit_env_scale or (unknown and environment),
@@ -84,7 +91,8 @@ def run_fit(targets, cfg, out, resume, progress=True):
         result.metrics.update(material_known=targets.material_known, true_material=targets.true_material,
                               targets_renderer=targets.renderer, images=len(targets.images),
                               views=len({v for v in (targets.views or []) if v is not None}) or 1)
-        written = write_fit_outputs(out, result, normals)
+        written = write_fit_outputs(out, result, normals, targets=targets.images,
+                                    true_height=targets.true_height)
     return result, written
 
 

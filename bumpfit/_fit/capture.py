@@ -66,7 +66,7 @@ def capture_config(args, radius_px):
                      # a capture's albedo is never known: 'none' (the fit command's default) means per texel
                      fit_albedo="texel" if args.fit_albedo == "none" else args.fit_albedo,
                      fit_specular=args.fit_specular or args.highlights in ("lobe", "both"),
-                     fit_ior=args.fit_ior,
+                     fit_ior=args.fit_ior, lobe=getattr(args, "lobe", None) or "phong",
                      supersample=getattr(args, "supersample", 1)).validate()
 
 

@@ -28,12 +28,16 @@ class FitConfig:
     fit_specular: bool = False            # recover ks and the shininess jointly
     fit_ior: bool = False                 # recover a dielectric coat's index (Material.ior) jointly
     fit_env_scale: bool = False           # recover the environment's brightness relative to the lights
-    material_warmup: int = 60             # iterations in which only the material unknowns move
+    material_lr_scale: float = 10.0       # the material unknowns' step relative to lr (see _run_adam)
+    material_warmup: int = 150             # iterations in which only the material unknowns move
     levels: int = 5                       # pyramid levels of the height parametrisation (1: plain texels)
     smoothness: float = 1e-6
     loss: str = "l2"
     shared_weight: float = 0.1            # weight of the residual the images of a view share (see ShaderProblem.residuals)
     huber_delta: float = 0.01
+    lobe: str = "phong"                   # the specular lobe fitted when the material is unknown: phong or ggx
+    polar_cap_deg: float = 20.0          # lat-long texels this close to a pole are scored apart (metrics)
+    min_view_cos: float = 0.0             # pixels seen more grazing than this (smooth n . v) stay out of the loss
     normal_model: str = "tangent"
     scheme: str = "bilinear"
     backend: str = "shader"
@@ -60,6 +64,12 @@ class FitConfig:
         if (self.fit_albedo not in ("none", "constant") or self.fit_specular or self.fit_ior or self.fit_env_scale) \
                 and self.optimizer != "adam":
             raise BumpfitError("joint albedo / specular fitting is implemented for --optimizer adam only")
+        if not 0.0 <= self.polar_cap_deg < 90.0:
+            raise BumpfitError(f"the polar cap must lie in [0, 90) degrees, got {self.polar_cap_deg}")
+        if self.lobe not in ("phong", "ggx"):
+            raise BumpfitError(f"--lobe must be phong or ggx, got {self.lobe!r}")
+        if not 0.0 <= self.min_view_cos < 1.0:
+            raise BumpfitError(f"--min-view-cos must lie in [0, 1), got {self.min_view_cos}")
         if self.levels < 1:
             raise BumpfitError("levels must be at least 1")
         if not self.schedule or any(min(s) < 1 for s in self.schedule):

@@ -82,6 +82,7 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
         for s in range(state["stage"], len(cfg.schedule)):
             shape = tuple(cfg.schedule[s])
             mask, coverage = problem.observation(shape, cfg.observe)
+            scored_s = mask & ~polar_caps(shape, cfg.polar_cap_deg) if wrap_u else mask
             param = Pyramid(shape, cfg.levels, wrap_u, mask, T)
             truth_s = resample(truth, shape, wrap_u, T) if truth is not None else None
             resuming = s == state["stage"] and variables is not None
@@ -98,7 +99,7 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                 row = {"stage": s, "iteration": sum(stage_iters[:s]) + it + 1, "resolution": f"{shape[0]}x{shape[1]}",
                        "seconds": time.perf_counter() - t_start, "loss": loss}
                 if truth_s is not None and ((it + 1) % 10 == 0 or it + 1 == stage_iters[s]):
-                    row.update(height_metrics(height_of().reshape(shape) * height_scale, truth_s, mask))
+                    row.update(height_metrics(height_of().reshape(shape) * height_scale, truth_s, scored_s))
                 log.append(row)
                 bar.set_postfix(res=row["resolution"], loss=f"{loss:.3e}", refresh=False)
                 bar.update(1)
@@ -114,7 +115,7 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                 return problem.loss(param.compose(v["x"]), shape, material, env_scale)
             grads = partial_context(gradient_function(objective, freeze=problem.freezable), (problem, param, mparam))
             if cfg.optimizer == "adam":
-                warmup = cfg.material_warmup if (s == 0 and mparam.size) else 0
+                warmup = min(cfg.material_warmup, stage_iters[s] // 4) if (s == 0 and mparam.size) else 0
                 variables = _run_adam(grads, param, cfg, variables, start_it, stage_iters[s],
                                       state["adam"] if resuming else None, record, save, T, warmup=warmup)
             else:
@@ -140,28 +141,44 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
         fitted_material = replace(fitted_material or scene.material, albedo=tuple(a_np))
         material_values["albedo"] = np.asarray(a_np)
     renders = problem.render_numpy(D_final, shape, fitted_material, fitted_env_scale)
+    # the lat-long chart is singular at the poles (p_u -> 0: texels shrink to nothing and a
+    # texel's slope is ill-defined): texels beyond cfg.polar_cap_deg of latitude are fitted like
+    # the rest but scored apart, so that "observed" means the part of the map the fit can stand by
+    seen = mask
+    caps = polar_caps(shape, cfg.polar_cap_deg) if wrap_u else np.zeros(shape, bool)
+    scored = seen & ~caps
     metrics = {"final_loss": log[-1]["loss"] if log else None, "iterations": cfg.iterations,
                "seconds": time.perf_counter() - t_start, "optimizer": cfg.optimizer, "backend": cfg.backend,
-               "observed_fraction": float(mask.mean()), "normal_model": cfg.normal_model, "scheme": cfg.scheme,
+               "observed_fraction": float(scored.mean()), "normal_model": cfg.normal_model, "scheme": cfg.scheme,
                "resolution": f"{shape[0]}x{shape[1]}", "levels": cfg.levels, **mparam.describe(np.asarray(mvalues), mask)}
+    if wrap_u:
+        metrics["seen_fraction_with_caps"] = float(seen.mean())
     if cfg.fit_albedo == "constant":
         metrics["fitted_albedo"] = material_values["albedo"].tolist()
     if truth is not None:
         truth_f = resample(truth, shape, wrap_u, T)
-        metrics.update(height_metrics(world, truth_f, mask))
+        metrics.update(height_metrics(world, truth_f, scored))
         n_fit = texel_normals(scene, world, cfg.normal_model, cfg.scheme, T)
         n_true = texel_normals(scene, truth_f, cfg.normal_model, cfg.scheme, T)
-        metrics["normal_mae_deg"] = normal_mae_deg(n_fit, n_true, mask)
-        if scene.surface.wrap_u:          # a lat-long map: the error by latitude, the caps apart
-            bands = latitude_table(world, truth_f, mask, n_fit, n_true)
-            caps = latitude_table(world, truth_f, mask, n_fit, n_true, bands=((90, 70), (-70, -90)))
-            metrics["latitude_bands"] = bands
-            metrics["polar_caps"] = {"observed_fraction": float(np.mean([c["observed_fraction"] for c in caps])),
-                                     "bands": caps}
+        metrics["normal_mae_deg"] = normal_mae_deg(n_fit, n_true, scored)
+        if wrap_u:          # a lat-long map: the error by latitude, the caps apart
+            cap = 90.0 - cfg.polar_cap_deg
+            metrics["latitude_bands"] = latitude_table(world, truth_f, seen, n_fit, n_true)
+            cap_rows = latitude_table(world, truth_f, seen, n_fit, n_true, bands=((90, cap), (-cap, -90)))
+            metrics["polar_caps"] = {"cap_deg": cfg.polar_cap_deg, "seen_fraction": float((seen & caps).sum() / max(caps.sum(), 1)),
+                                     "bands": cap_rows}
+    mask = scored
     if not mask.any():
         metrics["warning"] = "no texel is observed: the targets constrain nothing (check lights and camera)"
     return FitResult(height=world, observed=mask, log=log, metrics=metrics, renders=renders, coverage=coverage,
                      material=material_values)
+
+
+def polar_caps(shape, cap_deg):
+    """(H, W) bool: the lat-long texels within ``cap_deg`` of either pole (row 0 at +90)."""
+    H, W = shape
+    lat = 90.0 - 180.0 * (np.arange(H) + 0.5) / H
+    return np.repeat((np.abs(lat) > 90.0 - cap_deg)[:, None], W, 1)
 
 
 def partial_context(grads, context):
@@ -186,7 +203,11 @@ def _run_adam(grads, param, cfg, variables, start_it, n_iters, adam, record, sav
             # optionally decay the step to 1/10 over the stage: late steps polish
             opt.set_learning_rate(cfg.lr * 0.1 ** (it / max(n_iters - 1, 1)) if cfg.lr_decay else cfg.lr)
             if "m" in variables:
-                opt.set_learning_rate(x=0.0 if it < warmup else None)
+                # the material first alone; a scalar material (a few well-determined unknowns) in
+                # larger steps: at the height's rate a coat index took ~150 steps to settle and the
+                # height bent meanwhile (measured: README); a per-texel albedo keeps the height's rate
+                scale = cfg.material_lr_scale if cfg.fit_albedo != "texel" else 1.0
+                opt.set_learning_rate(x=0.0 if it < warmup else None, m=opt.lr * scale)
             values = {k: dr.detach(opt[k]) for k in variables}
             dr.make_opaque(values)          # evaluated, so a frozen loss sees the same layout every time
             loss, g = grads(values)

@@ -9,7 +9,9 @@ import numpy as np
 from .._base.files import write_csv, write_exr, write_json, write_png
 
 
-def write_fit_outputs(out, result, normals):
+def write_fit_outputs(out, result, normals, *, targets=None, true_height=None):
+    """Every output of a fit; with ``targets`` (the target images, in the order of the
+    renders) also report.png, with the height error maps when ``true_height`` is given."""
     out = Path(out)
     written = []
     write_exr(out / "height.exr", result.height.astype(np.float32))
@@ -23,4 +25,8 @@ def write_fit_outputs(out, result, normals):
     write_csv(out / "log.csv", result.log)
     write_json(out / "metrics.json", result.metrics)
     written += ["log.csv", "metrics.json"]
+    if targets is not None:
+        from .fit_report import fit_report
+        fit_report(out / "report.png", result, targets, true_height=true_height)
+        written.append("report.png")
     return written

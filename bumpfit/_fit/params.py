@@ -85,6 +85,7 @@ class MaterialParam:
     def __init__(self, material, cfg, shape, wrap_u, T, env_scale=1.0):
         self.base, self.cfg, self.shape, self.wrap_u, self.T = material, cfg, tuple(shape), wrap_u, T
         self.base_env_scale = env_scale
+        self.lobe = cfg.lobe if cfg.fit_specular else material.lobe
         # a constant albedo is solved for in closed form inside the loss (ShaderProblem.loss)
         n_albedo = {"none": 0, "constant": 0, "texel": 3 * shape[0] * shape[1]}[cfg.fit_albedo]
         self.n_albedo = n_albedo
@@ -122,7 +123,7 @@ class MaterialParam:
             e = dr.exp(self._at(m, self.slots["specular"] + 1))
         if "ior" in self.slots:
             ior = 1.0 + dr.exp(self._at(m, self.slots["ior"]))
-        return Material(albedo=albedo, ks=ks, shininess=e, kr=self.base.kr, ior=ior)
+        return Material(albedo=albedo, ks=ks, shininess=e, kr=self.base.kr, ior=ior, lobe=self.lobe)
 
     def env_scale(self, m):
         """The environment's scale as a Dr.Jit expression of m, or None when it is not fitted."""
@@ -153,6 +154,10 @@ class MaterialParam:
         for key in ("ks", "shininess", "ior", "env_scale"):
             if key in v:
                 out[f"fitted_{key}"] = v[key]
+        if "shininess" in v:
+            out["fitted_lobe"] = self.lobe
+            if self.lobe == "ggx":
+                out["fitted_ggx_alpha"] = math.sqrt(2.0 / (v["shininess"] + 2.0))
         return out
 
 

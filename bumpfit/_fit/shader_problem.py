@@ -65,12 +65,18 @@ class ViewSamples:
     whole_pixels: int           # whole pixels, surface or background (the loss's normaliser)
 
 
-def view_samples(hits, camera, T, pixel_mask=None) -> ViewSamples:
+def view_samples(hits, camera, T, pixel_mask=None, min_view_cos=0.0) -> ViewSamples:
+    """The loss's lanes: whole surface pixels, within ``pixel_mask``, and seen at n . v >=
+    ``min_view_cos`` on the smooth surface at every sub-sample (grazing views are where bump
+    mapping and any BRDF model are least right: a path tracer's Fresnel rim, the silhouette)."""
     whole = whole_pixels(hits, camera, T)
     if pixel_mask is not None:      # (H, W) bool: pixels the caller trusts (a capture's mask)
         whole &= np.asarray(pixel_mask, bool)
     n = hits.supersample ** 2
     on_surface = np.array(hits.hit, dtype=bool).reshape(-1, n).all(1)
+    if min_view_cos > 0.0:
+        ndv = -np.array(dr.dot(hits.sp.n, hits.d), dtype=np.float64).reshape(-1, n).min(1)
+        on_surface &= ndv >= min_view_cos
     pixels = np.flatnonzero(whole.ravel() & on_surface)
     samples = []
     for s in range(n):
@@ -163,7 +169,7 @@ class ShaderProblem(Objective):
             hits = trace(vscene, T, cfg.supersample)        # full frame: observability and final renders
             dr.eval(hits.hit, hits.d, hits.sp.p, hits.sp.p_u, hits.sp.p_v, hits.sp.n, hits.sp.n_u, hits.sp.n_v,
                     hits.sp.uv)
-            samples = view_samples(hits, cam, T, pixel_mask)
+            samples = view_samples(hits, cam, T, pixel_mask, cfg.min_view_cos)
             idx = samples.pixels
             tg = [T.Array3(*(T.Float(np.ascontiguousarray(targets[k].reshape(-1, 3)[idx, c])) for c in range(3)))
                   for k in images]

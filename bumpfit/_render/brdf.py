@@ -1,6 +1,6 @@
 """The reflectance both renderers share: Lambert (optionally under a dielectric coat) plus a
-normalised Blinn-Phong lobe, f(l, v) max(n . l, 0), for Dr.Jit (and, for the coat's Fresnel
-transmittance, numpy) arrays."""
+specular lobe, normalised Blinn-Phong or a GGX microfacet lobe, f(l, v) max(n . l, 0), for
+Dr.Jit (and, for the coat's Fresnel transmittance, numpy) arrays."""
 
 from __future__ import annotations
 
@@ -32,9 +32,42 @@ def coat_factor(ndl, ndv, ior):
     return transmittance(ndl, ior) * transmittance(ndv, ior) / (t1 * t1)
 
 
-def brdf_cos(normal, l, v, albedo, ks: float, shininess: float, ior=None):
+LOBES = ("phong", "ggx")
+
+
+def ggx_alpha(shininess):
+    """The GGX roughness whose lobe is as wide as Blinn-Phong's of exponent e: alpha^2 = 2 / (e + 2)."""
+    return dr.sqrt(2.0 / (shininess + 2.0)) if isinstance(shininess, dr.ArrayBase) else math.sqrt(2.0 / (shininess + 2.0))
+
+
+def schlick_f0(ior):
+    """Normal-incidence reflectance of a dielectric of index ``ior`` (None: 1.5, plastic's)."""
+    n = 1.5 if ior is None else ior
+    return ((n - 1.0) / (n + 1.0)) ** 2
+
+
+def smith_g1_over_cos(mu, alpha2):
+    """G1(mu) / mu for GGX (Smith, height-uncorrelated): 2 / (mu + sqrt(alpha^2 + (1 - alpha^2) mu^2)),
+    finite at grazing mu -> 0, where G1 / mu would divide by zero."""
+    return 2.0 / (mu + dr.sqrt(alpha2 + (1.0 - alpha2) * mu * mu))
+
+
+def ggx_lobe_cos(ndl, ndv, ndh, vdh, shininess, ior):
+    """The GGX microfacet lobe (per unit ks) times n . l: F D G / (4 n . v), with the exact
+    dielectric Fresnel at h . v, the GGX distribution and Smith's separable shadowing-masking; the form of
+    Mitsuba's roughplastic specular, alpha from the lobe width (ggx_alpha)."""
+    a2 = 2.0 / (shininess + 2.0)
+    fresnel = 1.0 - transmittance(vdh, 1.5 if ior is None else ior)     # exact, unpolarised
+    q = ndh * ndh * (a2 - 1.0) + 1.0
+    D = a2 / (math.pi * dr.maximum(q * q, 1e-20))
+    # G1(l) G1(v) / (4 n . v)  =  (G1(l) / n . l) (G1(v) / n . v) n . l / 4: finite as n . v -> 0
+    G = smith_g1_over_cos(ndl, a2) * smith_g1_over_cos(ndv, a2) * ndl
+    return fresnel * D * G * 0.25
+
+
+def brdf_cos(normal, l, v, albedo, ks: float, shininess: float, ior=None, lobe="phong"):
     """f(l, v) max(n . l, 0) for Lambert (optionally under a dielectric coat, see Material) +
-    normalised Blinn-Phong about the unit normal."""
+    a specular lobe about the unit normal: normalised Blinn-Phong, or GGX (ggx_lobe_cos)."""
     ndl = dr.fmax(dr.dot(normal, l), 0.0)
     value = albedo * (ndl / math.pi)
     if ior is not None:
@@ -43,6 +76,10 @@ def brdf_cos(normal, l, v, albedo, ks: float, shininess: float, ior=None):
         h = l + v
         h = h * dr.rsqrt(dr.maximum(dr.squared_norm(h), 1e-20))   # l = -v gives h = 0: no NaN
         ndh = dr.fmax(dr.dot(normal, h), 0.0)
-        spec = ks * (shininess + 8) / (8 * math.pi) * dr.power(ndh, shininess) * ndl
+        if lobe == "ggx":
+            spec = ks * ggx_lobe_cos(ndl, dr.fmax(dr.dot(normal, v), 0.0), ndh, dr.fmax(dr.dot(v, h), 0.0),
+                                     shininess, ior)
+        else:
+            spec = ks * (shininess + 8) / (8 * math.pi) * dr.power(ndh, shininess) * ndl
         value += dr.select(dr.dot(normal, v) > 0, spec, 0.0)
     return value

@@ -39,6 +39,7 @@ import numpy as np
 from .._base.errors import BumpfitError
 from .._scene.environment import LatLongEnvironment, latlong_directions, latlong_solid_angles
 from .._scene.scene import DirectionalLight
+from .brdf import schlick_f0
 
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 GLOSSY_MODELS = ("prefiltered", "sampled", "quadrature")
@@ -262,6 +263,34 @@ def lobe_albedo_table():
     return _ALBEDO["table"]
 
 
+def ggx_albedo_tables():
+    """The GGX lobe's directional albedo (ks = 1, see brdf.ggx_lobe_cos) split by Schlick's
+    Fresnel, E(e, mu) = F0 E1 + (1 - F0) E2, on lobe_albedo_table's grid; alpha from the lobe
+    width e. Half vectors drawn from D(h) (n . h) on a 256 x 256 grid: the estimator of
+    int f cos dw is F G (v . h) / ((n . v)(n . h))."""
+    if "ggx" not in _ALBEDO:
+        log_e, mus, _ = lobe_albedo_table()
+        g = (np.arange(256) + 0.5) / 256
+        u1, u2 = (x.ravel() for x in np.meshgrid(g, g, indexing="ij"))
+        e1, e2 = np.zeros((len(log_e), len(mus))), np.zeros((len(log_e), len(mus)))
+        g1 = lambda mu, a2: 2 * mu / (mu + np.sqrt(a2 + (1 - a2) * mu * mu))
+        for a, le in enumerate(log_e):
+            a2 = 2.0 / (2.0 ** le + 2.0)
+            ch = np.sqrt((1 - u1) / (1 + (a2 - 1) * u1))
+            sh = np.sqrt(np.clip(1 - ch * ch, 0, None))
+            h = np.stack([sh * np.cos(2 * np.pi * u2), sh * np.sin(2 * np.pi * u2), ch], -1)
+            for b, mu in enumerate(np.maximum(mus, 1e-3)):
+                v = np.array([np.sqrt(1 - mu * mu), 0.0, mu])
+                vh = h @ v
+                nl = (2 * vh[:, None] * h - v)[:, 2]
+                ok = (vh > 0) & (nl > 0)
+                w = np.where(ok, g1(np.clip(nl, 0, 1), a2) * g1(mu, a2) * vh / (mu * ch), 0.0)
+                e1[a, b] = w.mean()
+                e2[a, b] = (w * np.clip(1 - vh, 0, 1) ** 5).mean()
+        _ALBEDO["ggx"] = (e1, e2)
+    return _ALBEDO["ggx"]
+
+
 # --- suns ----------------------------------------------------------------------------------------
 
 def _components(mask):
@@ -366,7 +395,8 @@ def _opaque3(v, T):
 class EnvironmentLighting:
     """An environment's suns, diffuse sky and glossy sky, ready for the shader."""
 
-    DRJIT_STRUCT = {"sh": list, "suns": list, "glossy_sky": object, "prefiltered": object, "albedo_table": object}
+    DRJIT_STRUCT = {"sh": list, "suns": list, "glossy_sky": object, "prefiltered": object, "albedo_table": object,
+                    "ggx_tables": tuple}
 
     def __init__(self, env, options: EnvLightingOptions):
         options.validate()
@@ -426,8 +456,10 @@ class EnvironmentLighting:
         self.prefiltered = T.Float(stack.astype(np.float64 if T.double else np.float32).ravel())
         log_e, mus, table = lobe_albedo_table()
         self.albedo_np = table
-        self.albedo_table = T.Float(table.astype(np.float64 if T.double else np.float32).ravel())
-        dr.make_opaque(self.prefiltered, self.albedo_table)
+        dtype = np.float64 if T.double else np.float32
+        self.albedo_table = T.Float(table.astype(dtype).ravel())
+        self.ggx_tables = tuple(T.Float(t.astype(dtype).ravel()) for t in ggx_albedo_tables())
+        dr.make_opaque(self.prefiltered, self.albedo_table, *self.ggx_tables)
 
     def glossy_map(self, rows):
         if rows not in self._glossy:
@@ -450,13 +482,24 @@ class EnvironmentLighting:
             e = e + basis[k] * c * ratios[self.sh_band[k]]
         return dr.fmax(e, 0.0)
 
-    def glossy(self, n, n_geo, v, ks, shininess, pixel_id, sub_sample=0, samples_per_pixel=1, rows=None):
-        """Blinn-Phong reflection of the sky towards v (unscaled), by the chosen model."""
+    def glossy(self, n, n_geo, v, ks, shininess, pixel_id, sub_sample=0, samples_per_pixel=1, rows=None,
+               lobe="phong", ior=None):
+        """The specular lobe's reflection of the sky towards v (unscaled), by the chosen model.
+        A GGX lobe reads the sky through the Blinn-Phong lobe of the same width and takes its
+        own directional albedo (Fresnel and shadowing included): the sky is smooth against
+        the difference in their tails; sharp features are the suns, shaded exactly."""
         if self.options.glossy == "quadrature":
-            return self.glossy_quadrature(n, n_geo, v, ks, shininess, pixel_id, sub_sample, samples_per_pixel, rows)
-        if self.options.glossy == "sampled":
-            return self.glossy_sampled(n, n_geo, v, ks, shininess, sub_sample, samples_per_pixel)
-        return self.glossy_prefiltered(n, v, ks, shininess)
+            value = self.glossy_quadrature(n, n_geo, v, ks, shininess, pixel_id, sub_sample, samples_per_pixel, rows)
+        elif self.options.glossy == "sampled":
+            value = self.glossy_sampled(n, n_geo, v, ks, shininess, sub_sample, samples_per_pixel)
+        else:
+            value = self.glossy_prefiltered(n, v, ks, shininess)
+        if lobe == "ggx":
+            log_e, mu = dr.log2(dr.fmax(shininess, 1.0)), dr.clip(dr.dot(n, v), 0.0, 1.0)
+            f0 = schlick_f0(ior)
+            ggx = f0 * self._albedo(log_e, mu, self.ggx_tables[0]) + (1.0 - f0) * self._albedo(log_e, mu, self.ggx_tables[1])
+            value = value * (ggx / dr.maximum(self._albedo(log_e, mu), 1e-6))
+        return value
 
     def _prefiltered_trilinear(self, w_local, log_e_prime):
         T = self.T
@@ -511,15 +554,16 @@ class EnvironmentLighting:
         value = dr.lerp(lo, hi, t) * (albedo * ks)
         return dr.select(nv > 0, value, 0.0)
 
-    def _albedo(self, log_e, mu):
+    def _albedo(self, log_e, mu, table=None):
         T = self.T
-        log_es, mus, table = lobe_albedo_table()
+        table = self.albedo_table if table is None else table
+        log_es, mus, _ = lobe_albedo_table()
         x = dr.clip(log_e, 0.0, float(log_es[-1])) / 0.5
         y = mu * (len(mus) - 1)
         i0 = dr.minimum(T.Int(dr.floor(x)), len(log_es) - 2)
         j0 = dr.minimum(T.Int(dr.floor(y)), len(mus) - 2)
         fx, fy = x - T.Float(i0), y - T.Float(j0)
-        at = lambda i, j: dr.gather(T.Float, self.albedo_table, T.UInt(i * len(mus) + j))
+        at = lambda i, j: dr.gather(T.Float, table, T.UInt(i * len(mus) + j))
         return dr.lerp(dr.lerp(at(i0, j0), at(i0, j0 + 1), fy), dr.lerp(at(i0 + 1, j0), at(i0 + 1, j0 + 1), fy), fx)
 
     def _prefiltered_at(self, w, level):

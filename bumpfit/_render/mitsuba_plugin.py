@@ -43,6 +43,7 @@ def _plugin_class():
             self.shininess = props.get("shininess", 32.0)
             self.kr = props.get("kr", 0.0)
             self.ior = props.get("ior", 0.0) or None        # 0: no coat (Lambert)
+            self.lobe = "ggx" if props.get("ggx", False) else "phong"
             self.shape = None
             self.height = None
             if "height" in props:          # a nested bitmap texture
@@ -79,7 +80,7 @@ def _plugin_class():
             normal, ref = self._normal(si)
             wi_world = si.to_world(si.wi)
             ok = active & (dr.dot(ref, wo_world) > 0) & (dr.dot(ref, wi_world) > 0)
-            value = brdf_cos(normal, wo_world, wi_world, self.albedo, self.ks, self.shininess, self.ior)
+            value = brdf_cos(normal, wo_world, wi_world, self.albedo, self.ks, self.shininess, self.ior, self.lobe)
             return dr.select(ok, value, 0.0), normal
 
         def _delta_prob(self):
@@ -159,7 +160,7 @@ def bsdf_dict(scene, normal_model: str = "tangent", scheme: str = "bilinear") ->
     surface = scene.surface
     radius = surface.radius if isinstance(surface, Sphere) else 0.0
     base = {"type": PLUGIN, "albedo": {"type": "rgb", "value": albedo.tolist()}, "ks": float(m.ks),
-            "shininess": float(m.shininess), "kr": float(m.kr), "ior": float(m.ior or 0.0), "radius": float(radius),
+            "shininess": float(m.shininess), "kr": float(m.kr), "ior": float(m.ior or 0.0), "ggx": m.lobe == "ggx", "radius": float(radius),
             "orientation": float(surface.orientation), "normal_model": normal_model, "scheme": scheme}
     h = scene.height
     if getattr(scene, "target_bsdf", None) is not None:

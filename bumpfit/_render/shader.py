@@ -129,7 +129,7 @@ def shade(scene, hits, normal, light, T):
     l, E = light_at(light, sp.p, T)
     lit = hits.hit & (dr.dot(sp.n, l) > 0)                    # the base surface's attached shadow
     m = scene.material
-    value = brdf_cos(normal, l, -hits.d, _albedo(m, sp.uv, T), m.ks, m.shininess, m.ior)
+    value = brdf_cos(normal, l, -hits.d, _albedo(m, sp.uv, T), m.ks, m.shininess, m.ior, m.lobe)
     return dr.select(lit, value * E, 0.0)
 
 
@@ -157,7 +157,7 @@ def environment_term(scene, hits, normal, T, options=None):
     if isinstance(m.ks, dr.ArrayBase) or m.ks:
         pixel = hits.pixel_id if hits.pixel_id is not None else dr.arange(T.UInt, dr.width(v))
         radiance = radiance + light.glossy(normal, sp.n, v, m.ks, m.shininess, pixel, hits.sub_sample,
-                                           hits.samples_per_pixel) * scale
+                                           hits.samples_per_pixel, lobe=m.lobe, ior=m.ior) * scale
     if isinstance(m.kr, dr.ArrayBase) or m.kr:
         mirror = reflect(hits.d, normal)
         seen = (dr.dot(sp.n, mirror) > 0) & (dr.dot(sp.n, v) > 0)     # the surface blocks what is below it

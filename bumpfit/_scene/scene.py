@@ -25,15 +25,21 @@ class Material:
     t(n . l) t(n . v) / t(1)^2 with t = 1 - F the Fresnel transmittance (normalised so that the
     albedo keeps its meaning at normal incidence), which is how Mitsuba's plastic BSDFs darken
     towards grazing angles.
+    lobe: "phong" (the above) or "ggx": a microfacet lobe, ks F D G / (4 n . l n . v), the
+    exact Fresnel from ior (1.5 without one), GGX roughness alpha = sqrt(2 / (e + 2)) from the
+    shininess (same width), as Mitsuba's roughplastic has it.
     """
     albedo: object = (0.8, 0.8, 0.8)
     ks: float = 0.0
     shininess: float = 32.0
     kr: float = 0.0
     ior: object = None
+    lobe: str = "phong"
 
     def __post_init__(self):
         import drjit as dr
+        if self.lobe not in ("phong", "ggx"):
+            raise BumpfitError(f"unknown lobe {self.lobe!r}; choose phong or ggx")
         if hasattr(self.albedo, "eval_rgb") or any(isinstance(v, dr.ArrayBase) for v in
                                                    (self.albedo, self.ks, self.shininess, self.kr, self.ior)):
             return          # differentiable parameters being optimised or checked: not user input

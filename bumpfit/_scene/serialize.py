@@ -13,7 +13,7 @@ from .._base.errors import BumpfitError
 
 SURFACE_KEYS = {"sphere": {"type", "center", "radius", "pole", "seam"},
                 "quad": {"type", "center", "normal", "up", "half_size"}}
-MATERIAL_KEYS = {"albedo", "ks", "shininess", "kr", "ior"}
+MATERIAL_KEYS = {"albedo", "ks", "shininess", "kr", "ior", "lobe"}
 CAMERA_KEYS = {"origin", "target", "up", "fov", "width", "height", "orthographic", "ortho_half_width"}
 LIGHT_KEYS = {"point": {"type", "position", "intensity"}, "directional": {"type", "direction", "irradiance"}}
 ENVIRONMENT_KEYS = {"file", "scale", "to_world"}
@@ -52,6 +52,8 @@ def scene_to_json(scene) -> dict:
     out["material"] = {"albedo": _f(albedo), "ks": float(m.ks), "shininess": float(m.shininess), "kr": float(m.kr)}
     if m.ior is not None:
         out["material"]["ior"] = float(m.ior)
+    if m.lobe != "phong":
+        out["material"]["lobe"] = m.lobe
     return out
 
 
@@ -157,7 +159,7 @@ def scene_from_json(d, where="manifest", folder=None, T=None):
         else:
             material = Material(albedo=_vec(m, "albedo", 3, where), ks=float(m.get("ks", 0)),
                                 shininess=float(m.get("shininess", 32)), kr=float(m.get("kr", 0)),
-                                ior=None if m.get("ior") is None else float(m["ior"]))
+                                ior=None if m.get("ior") is None else float(m["ior"]), lobe=str(m.get("lobe", "phong")))
     except (KeyError, TypeError, ValueError, AttributeError) as e:
         raise BumpfitError(f"{where}: the scene description is incomplete or malformed ({type(e).__name__}: {e})") from None
     camera = camera_from_json(c, where)
