@@ -40,6 +40,9 @@ def add_fit_options(p, positive_int, finite_float, iterations):
     p.add_argument("--levels", type=positive_int, default=d.levels,
                    help=f"pyramid levels of the height parametrisation; 1 = plain texels (default {d.levels})")
     p.add_argument("--spp", type=positive_int, default=d.spp, help="Mitsuba backend samples per pixel")
+    p.add_argument("--material-warmup", type=int, default=d.material_warmup, metavar="N",
+                   help="with material unknowns: the first N iterations (at most half of them) move "
+                        f"only the material (default {d.material_warmup})")
     p.add_argument("--lobe", choices=("phong", "ggx"), default=None,
                    help="the specular lobe fitted with --fit-specular or an unknown material (default: ggx for "
                         "an unknown material, whose highlights come from a real BSDF; phong otherwise)")
@@ -70,7 +73,7 @@ def config_from_args(args, height_shape, normal_model, scheme, material_known=Tr
     return FitConfig(optimizer=args.optimizer, iterations=args.iterations, schedule=schedule, lr=args.lr,
                      smoothness=args.smoothness, loss=args.loss, shared_weight=args.shared_weight, backend=args.backend,
                      normal_model=args.normal_model or normal_model, scheme=args.scheme or scheme,
-                     spp=args.spp, supersample=args.supersample, min_view_cos=args.min_view_cos, lobe=args.lobe or ('ggx' if unknown else d_lobe), checkpoint_every=args.checkpoint_every, levels=args.levels,
+                     spp=args.spp, supersample=args.supersample, min_view_cos=args.min_view_cos, material_warmup=args.material_warmup, lobe=args.lobe or ('ggx' if unknown else d_lobe), checkpoint_every=args.checkpoint_every, levels=args.levels,
                      fit_albedo=args.fit_albedo if (args.fit_albedo != "none" or not unknown) else "constant",
                      fit_specular=args.fit_specular or unknown, fit_ior=args.fit_ior or unknown,
                      fit_env_scale=args.fit_env_scale or (unknown and environment),

@@ -36,7 +36,7 @@ def _result(rng, truth=True, coverage=True, log=True, n_images=2, sizes=((8, 8),
              "normal_mae_deg": 1.5},
             {"band_deg": "-70 to -90", "texels": 64, "observed_fraction": 0.0, "height_rel_rmse": None,
              "normal_mae_deg": None}]
-        metrics["polar_caps"] = {"observed_fraction": 0.0, "bands": []}
+        metrics["polar_caps"] = {"cap_deg": 20.0, "seen_fraction": 0.0, "bands": [{"band_deg": "90 to 70.0", "height_rel_rmse": None, "normal_mae_deg": None}]}
     shapes = [sizes[k % len(sizes)] for k in range(n_images)]
     targets = [rng.uniform(0, 3, (h, w, 3)).astype(np.float32) for h, w in shapes]
     renders = [(t * rng.uniform(0.9, 1.1, t.shape)).astype(np.float32) for t in targets]

@@ -93,3 +93,30 @@ def test_ggx_albedo_table_is_a_reflectance():
     # a narrow lobe at normal view reflects F0 (e1 -> 1 as shadowing vanishes), more towards grazing
     assert e1[-1, -1] == pytest.approx(1.0, abs=0.02)
     assert E[-1, 4] > E[-1, -1]
+
+
+@pytest.mark.parametrize("model", ["prefiltered", "sampled", "quadrature"])
+def test_ggx_under_a_constant_sky_is_its_directional_albedo(T, model):
+    """For L = 1 the GGX lobe's glossy radiance is ks E(e, n . v) (the table), under every
+    glossy model: each reads the sky through the Blinn-Phong lobe of the same width and then
+    takes the GGX albedo, so this checks that exchange (and that quadrature gets its tables)."""
+    import math
+    from bumpfit._render.env_lighting import EnvLightingOptions, ggx_albedo_tables, lobe_albedo_table
+    from bumpfit._scene.environment import LatLongEnvironment
+    env = LatLongEnvironment(np.ones((33, 64, 3), np.float32), T=T)
+    scene = Scene(surface=Sphere(), height=None, camera=Camera(width=16, height=16), environment=env,
+                  material=Material(albedo=(0.0,) * 3, ks=0.5, shininess=40.0, ior=1.5, lobe="ggx"))
+    img = to_numpy(render(scene, env_options=EnvLightingOptions(glossy=model, glossy_samples=64), T=T)[0],
+                   scene.camera).reshape(-1, 3)[:, 0]
+    assert np.all(np.isfinite(img))
+    hits = trace(scene, T)
+    hit = np.array(hits.hit, bool)
+    nv = np.sum(np.stack([np.array(c) for c in hits.sp.n], -1) * -np.stack([np.array(c) for c in hits.d], -1), -1)
+    log_e, mus, _ = lobe_albedo_table()
+    e1, e2 = ggx_albedo_tables()
+    f0 = 0.04
+    row = np.array([np.interp(math.log2(40.0), log_e, f0 * e1[:, j] + (1 - f0) * e2[:, j]) for j in range(len(mus))])
+    expected = 0.5 * np.interp(nv[hit], mus, row)
+    inner = nv[hit] > 0.3
+    tol = {"prefiltered": 0.01, "sampled": 0.01, "quadrature": 0.06}[model]
+    assert np.abs(img[hit][inner] - expected[inner]).max() / expected[inner].max() < tol

@@ -115,7 +115,7 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                 return problem.loss(param.compose(v["x"]), shape, material, env_scale)
             grads = partial_context(gradient_function(objective, freeze=problem.freezable), (problem, param, mparam))
             if cfg.optimizer == "adam":
-                warmup = min(cfg.material_warmup, stage_iters[s] // 4) if (s == 0 and mparam.size) else 0
+                warmup = min(cfg.material_warmup, stage_iters[s] // 2) if (s == 0 and mparam.size) else 0
                 variables = _run_adam(grads, param, cfg, variables, start_it, stage_iters[s],
                                       state["adam"] if resuming else None, record, save, T, warmup=warmup)
             else:

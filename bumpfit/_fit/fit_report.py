@@ -182,13 +182,18 @@ def _latitude_panel(fig, spec, metrics):
                 cell.set_facecolor("0.9")
                 cell.set_text_props(weight="bold")
         caps = metrics.get("polar_caps") or {}
-        cap_line = f"polar caps (beyond +/-70 deg): {_fmt(caps.get('observed_fraction'), '{:.0%}')} observed"
+        cap_deg = caps.get("cap_deg", 20.0)
+        cap_line = (f"polar caps (within {cap_deg:g} deg of a pole, scored apart): "
+                    f"{_fmt(caps.get('seen_fraction'), '{:.0%}')} seen")
+        for b in caps.get("bands", []):
+            cap_line += (f"\n   {b.get('band_deg')}: height {_fmt(b.get('height_rel_rmse'), '{:.3g}')}, "
+                         f"normals {_fmt(b.get('normal_mae_deg'), '{:.2f}')} deg")
         ax.set_title("error by latitude band (observed texels of each band)", fontsize=10)
     else:
         cap_line = "no latitude table (needs a true height on a lat-long map)"
         ax.set_title("metrics", fontsize=10)
-    ax.text(0.0, 0.27, cap_line, fontsize=9, va="top", transform=ax.transAxes)
-    ax.text(0.0, 0.19, "   ".join(summary[:4]) + "\n" + "   ".join(summary[4:]), fontsize=8.5, va="top",
+    ax.text(0.0, 0.30, cap_line, fontsize=8.5, va="top", transform=ax.transAxes)
+    ax.text(0.0, 0.10, "   ".join(summary[:4]) + "\n" + "   ".join(summary[4:]), fontsize=8.5, va="top",
             family="monospace", transform=ax.transAxes)
 
 

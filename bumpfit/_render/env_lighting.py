@@ -420,9 +420,14 @@ class EnvironmentLighting:
         self.sky = sky
         self._glossy = {}
         self.glossy_sky = self.glossy_map(options.glossy_rows or 64) if options.glossy == "quadrature" else None
-        self.prefiltered = self.albedo_table = None
+        self.prefiltered = None
         if options.glossy in ("prefiltered", "sampled"):
             self._prefilter(sky)
+        # the lobes' directional albedos (every glossy model: a GGX lobe rescales by them)
+        dtype = np.float64 if self.T.double else np.float32
+        self.albedo_table = self.T.Float(lobe_albedo_table()[2].astype(dtype).ravel())
+        self.ggx_tables = tuple(self.T.Float(t.astype(dtype).ravel()) for t in ggx_albedo_tables())
+        dr.make_opaque(self.albedo_table, *self.ggx_tables)
         self.power_share_of_suns = float(sum(e @ LUMINANCE for e in self.sun_irradiance)) / max(
             float(((radiance @ LUMINANCE) * omega).sum()), 1e-30)
 
@@ -454,12 +459,8 @@ class EnvironmentLighting:
         stack = np.clip(np.moveaxis(maps, 2, 0), 0, None)   # truncation can ring below zero near dark regions
         self.prefiltered_np = stack
         self.prefiltered = T.Float(stack.astype(np.float64 if T.double else np.float32).ravel())
-        log_e, mus, table = lobe_albedo_table()
-        self.albedo_np = table
-        dtype = np.float64 if T.double else np.float32
-        self.albedo_table = T.Float(table.astype(dtype).ravel())
-        self.ggx_tables = tuple(T.Float(t.astype(dtype).ravel()) for t in ggx_albedo_tables())
-        dr.make_opaque(self.prefiltered, self.albedo_table, *self.ggx_tables)
+        self.albedo_np = lobe_albedo_table()[2]
+        dr.make_opaque(self.prefiltered)
 
     def glossy_map(self, rows):
         if rows not in self._glossy:
