@@ -28,3 +28,24 @@ def test_bench_quick_structure(tmp_path, capsys):
     assert set(res["scaling_exponents"]) == {"pixels", "lights", "texels"}
     assert 0 < res["throughput"]["fraction_of_fma_peak_forward"] < 1
     assert "height error ratio" in (out / "bench.md").read_text()
+
+
+def test_flops_are_counted_in_the_kernels_ir(T):
+    """The ceiling's fraction rests on flops counted in Dr.Jit's own IR: a kernel of k dependent
+    fmas and one multiply must count 2 k + 1 per lane, times its lanes."""
+    import drjit as dr
+    import numpy as np
+    from bumpfit._study.bench import kernel_flops
+    n, k = 4096, 7
+    x = T.Float(np.linspace(0, 0.5, n).astype(np.float32))
+    c = T.Float(np.full(n, 0.1, np.float32))
+    dr.make_opaque(x, c)
+
+    def run():
+        y = T.Float(x)
+        for _ in range(k):
+            y = dr.fma(y, y, c)
+        dr.eval(y * c)
+    flops, seconds, launches = kernel_flops(run)
+    assert launches == 1 and seconds >= 0
+    assert flops == (2 * k + 1) * n

@@ -122,9 +122,9 @@ def _spread(scene, width, T):
 @dataclass
 class View:
     """One camera's share of the problem: its scene (camera, environment turned with the
-    turntable), full-frame hits, loss lanes, and the images taken from it."""
+    turntable), loss lanes, and the images taken from it. Its full-frame hits are traced again
+    when asked for (ShaderProblem.view_hits): kept, they doubled a fit's peak memory."""
     scene: object
-    hits: object
     samples: ViewSamples
     images: list                # indices into the problem's targets
     lights: list                # the lights of those images, host values
@@ -177,15 +177,22 @@ class ShaderProblem(Objective):
             vlights = [lights[k] for k in images]
             if vscene.environment is not None:       # computed now: a frozen loss may only read what exists
                 lighting_of(vscene.environment, cfg.env)
-            self.views.append(View(scene=vscene, hits=hits, samples=samples, images=images, lights=vlights,
+            del hits
+            self.views.append(View(scene=vscene, samples=samples, images=images, lights=vlights,
                                    device_lights=[device_light(light, T) for light in vlights], targets=tg))
         # normalised as before compaction: per whole pixel (surface or background), image and channel
         self.n_values = max(sum(float(v.samples.whole_pixels) * len(v.images) for v in self.views), 1.0) * 3
 
+    def view_hits(self, view):
+        """A view's full-frame hits (observability, final renders): the analytic trace, again."""
+        hits = trace(view.scene, self.T, self.cfg.supersample)
+        dr.eval(hits.hit, hits.d, hits.sp.p, hits.sp.p_u, hits.sp.p_v, hits.sp.n, hits.sp.n_u, hits.sp.n_v, hits.sp.uv)
+        return hits
+
     @property
     def hits(self):
         """The first view's hits (single-camera callers)."""
-        return self.views[0].hits
+        return self.view_hits(self.views[0])
 
     def height_field(self, values, shape):
         return HeightField.from_values(values, shape, self.height_scale, self.wrap_u, T=self.T)
@@ -200,9 +207,10 @@ class ShaderProblem(Objective):
         """Full-frame images under every light, in the targets' order (for outputs)."""
         out = [None] * sum(len(v.images) for v in self.views)
         for v in self.views:
-            scene = _spread(self._with(v, values, shape, material, env_scale), dr.width(v.hits.hit), self.T)
+            hits = self.view_hits(v)
+            scene = _spread(self._with(v, values, shape, material, env_scale), dr.width(hits.hit), self.T)
             imgs = render(scene, normal_model=self.cfg.normal_model,
-                          scheme=self.cfg.scheme, lights=v.lights, hits=v.hits, T=self.T, env_options=self.cfg.env)
+                          scheme=self.cfg.scheme, lights=v.lights, hits=hits, T=self.T, env_options=self.cfg.env)
             for k, img in zip(v.images, imgs):
                 out[k] = to_numpy(img, v.scene.camera)
         return out
@@ -216,7 +224,8 @@ class ShaderProblem(Objective):
         mask = np.zeros(shape, bool)
         coverage = np.zeros(shape, int)
         for v in self.views:
-            m, _, count = observed_mask(v.hits, v.lights, shape, self.wrap_u, policy, self.T, with_coverage=True)
+            m, _, count = observed_mask(self.view_hits(v), v.lights, shape, self.wrap_u, policy, self.T,
+                                        with_coverage=True)
             mask |= m
             coverage += count
         return mask, coverage

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 import platform
+import re
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -202,9 +203,11 @@ def ratios(curves, summary):
 
 # --- 4. scaling -----------------------------------------------------------------------------------
 
-def iteration_cost(T, image, lights, texels, memory=False):
-    """(first, median) seconds of one fit iteration (all lights rendered + backward); with
+def iteration_cost(T, image, lights, texels, memory=False, frozen=True):
+    """(first, median) seconds of one fit iteration (all lights rendered + backward), as the fit
+    runs it (its value-and-gradient frozen by default: replays skip Python's tracing); with
     ``memory`` also Dr.Jit's peak allocation (MB) from building the problem to the last repeat."""
+    from .._fit.objective import gradient_function
     from .._fit.shader_problem import ShaderProblem
     backend = dr.JitBackend.CUDA if _variant().startswith("cuda") else dr.JitBackend.LLVM
     if memory:
@@ -215,20 +218,64 @@ def iteration_cost(T, image, lights, texels, memory=False):
     targets = [np.zeros((image, image, 3), np.float32)] * lights
     cfg = FitConfig(schedule=(texels,), supersample=1)
     problem = ShaderProblem(replace(scene, height=None), ls, targets, 0.01, cfg, T)
+    grads = gradient_function(lambda v, p: p.loss(v["x"], texels), freeze=frozen and problem.freezable)
     x = T.Float(np.zeros(texels[0] * texels[1], np.float32))
 
     def step():
-        v = T.Float(x)
-        dr.enable_grad(v)
-        loss = problem.loss(v, texels)
-        dr.backward(loss)
-        g = dr.grad(v)
-        dr.eval(g)
-        return g
+        v = {"x": T.Float(x)}
+        dr.make_opaque(v)
+        loss, g = grads(v, problem)
+        dr.eval(loss, g["x"])
+        return g["x"]
     first, med, _ = timed(step)
     if memory:
         return first, med, dr.detail.malloc_watermark(backend) / 2 ** 20
     return first, med
+
+
+# --- flops from the kernels themselves -------------------------------------------------------------
+
+_FLOP_OPS = re.compile(r"= (fadd|fsub|fmul|fdiv|fneg) |@llvm\.(fma|fmuladd|sqrt)\.v|(rsqrt)")
+FLOP_WEIGHTS = {"fadd": 1, "fsub": 1, "fmul": 1, "fdiv": 1, "fneg": 1, "fma": 2, "fmuladd": 2, "sqrt": 1,
+                "rsqrt": 1}
+
+
+def ir_flops_per_lane(ir: str):
+    """Floating-point operations per lane in one kernel's LLVM IR as Dr.Jit emits it (before
+    LLVM optimises it): each vector instruction in the kernel's straight-line body does one
+    operation per lane; fma counts 2; transcendental functions appear expanded into these."""
+    counts = {}
+    for line in ir.splitlines():
+        if line.lstrip().startswith(("declare", "attributes", "define")):
+            continue                        # the intrinsics' declarations are not operations
+        for m in _FLOP_OPS.finditer(line):
+            k = m.group(1) or m.group(2) or m.group(3)
+            counts[k] = counts.get(k, 0) + 1
+    return sum(FLOP_WEIGHTS[k] * v for k, v in counts.items()), counts
+
+
+def kernel_flops(fn):
+    """Run ``fn`` once with Dr.Jit's kernel history on: (total flops, kernel seconds, launches),
+    flops per kernel = its IR's flops per lane x its lanes, kernel seconds as Dr.Jit measured them
+    (execution only: no tracing, compilation or Python)."""
+    dr.sync_thread()
+    dr.kernel_history()                     # drop what came before
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        fn()
+        dr.sync_thread()
+        history = dr.kernel_history()
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    flops, seconds, launches = 0.0, 0.0, 0
+    for k in history:
+        if k.get("type") != dr.KernelType.JIT or "ir" not in k:
+            continue
+        per_lane, _ = ir_flops_per_lane(k["ir"].getvalue())
+        flops += per_lane * k["size"]
+        seconds += k["execution_time"] / 1e3
+        launches += 1
+    return flops, seconds, launches
 
 
 def _variant():
@@ -255,16 +302,6 @@ def scaling(T, quick):
 
 # --- 5. the machine's ceiling ---------------------------------------------------------------------
 
-# Operations per pixel-light evaluation of the shader's fit objective, counted by hand from the
-# code (adds, multiplies, fmas as 2, divisions/rsqrt/pow as 1 each; gathers not counted):
-# per pixel, shared by the lights: bilinear height + derivatives (4 gathers, ~20), tangent normal
-# (2 cross products 18, combination 12), overflow-safe normalise (~14), albedo (3);
-# per light: light vector, distance, rsqrt and irradiance (~16), attached-shadow test (6),
-# n . l and Lambert (8), residual and square (9).
-FLOPS_PER_PIXEL = 67
-FLOPS_PER_PIXEL_LIGHT = 39
-
-
 def ceiling(T, quick):
     n, chain = (1 << 20), (64 if quick else 256)
     rng = np.random.default_rng(0)
@@ -286,27 +323,37 @@ def ceiling(T, quick):
 
 
 def shader_throughput(T, peak_gflops, quick):
+    """Pixel-light evaluations per second, forward and forward + backward (the fit's frozen
+    iteration), and the forward kernels' flops (counted in their IR, kernel_flops) per second
+    of kernel execution and of wall time, against the FMA ceiling measured in the same run."""
     image, lights = (128, 8) if quick else (256, 8)
     first_f, med_f, _ = timed(lambda: _forward_only(T, image, lights))
     first_b, med_b = iteration_cost(T, image, lights, (64, 128))
     evals = image * image * lights
-    flops = image * image * FLOPS_PER_PIXEL + evals * FLOPS_PER_PIXEL_LIGHT
+    flops, kernel_s, launches = kernel_flops(lambda: _forward_only(T, image, lights))
     return {"pixel_light_evals_per_s_forward": evals / med_f, "pixel_light_evals_per_s_forward_backward": evals / med_b,
-            "forward_gflops": flops / med_f / 1e9, "fraction_of_fma_peak_forward": flops / med_f / 1e9 / peak_gflops,
-            "first_call_forward_s": first_f, "first_call_backward_s": first_b, "image": image, "lights": lights,
-            "flops_per_pixel": FLOPS_PER_PIXEL, "flops_per_pixel_light": FLOPS_PER_PIXEL_LIGHT}
+            "forward_flops_ir": flops, "forward_flops_per_pixel_light": flops / evals,
+            "forward_kernel_launches": launches, "forward_kernel_s": kernel_s,
+            "forward_gflops_kernel": flops / max(kernel_s, 1e-12) / 1e9,
+            "forward_gflops_wall": flops / med_f / 1e9,
+            "fraction_of_fma_peak_forward_kernel": flops / max(kernel_s, 1e-12) / 1e9 / peak_gflops,
+            "fraction_of_fma_peak_forward": flops / med_f / 1e9 / peak_gflops,
+            "first_call_forward_s": first_f, "first_call_backward_s": first_b, "image": image, "lights": lights}
 
 
 def _forward_only(T, image, lights):
+    """The fit's loss alone (every light, one kernel), frozen as the fit's iteration is."""
     from .._fit.shader_problem import ShaderProblem
     key = (image, lights)
     if key not in _forward_only.cache:
         scene, ls, _ = _sphere_problem(T, image=image, lights=lights)
         targets = [np.zeros((image, image, 3), np.float32)] * lights
-        _forward_only.cache[key] = ShaderProblem(replace(scene, height=None), ls, targets, 0.01,
-                                                 FitConfig(schedule=((64, 128),)), T)
-    problem = _forward_only.cache[key]
-    loss = problem.loss(T.Float(np.zeros(64 * 128, np.float32)), (64, 128))
+        problem = ShaderProblem(replace(scene, height=None), ls, targets, 0.01, FitConfig(schedule=((64, 128),)), T)
+        _forward_only.cache[key] = (problem, dr.freeze(lambda v, p: p.loss(v, (64, 128))))
+    problem, loss_of = _forward_only.cache[key]
+    v = T.Float(np.zeros(64 * 128, np.float32))
+    dr.make_opaque(v)
+    loss = loss_of(v, problem)
     dr.eval(loss)
     return loss
 
@@ -372,7 +419,7 @@ def _markdown(res):
              f"| the recipe reaching bumpfit's final error ({r['bumpfit_final_error']:.4f}) | {'yes' if r['recipe_reaches_bumpfit_final_error'] else 'never (it plateaus)'} |",
              f"| shader vs Mitsuba at equal image error | {res['forward_equal_error']} |",
              f"| the same under environment light (embedded sky, glossy orange) | {res['environment_equal_error']} |",
-             f"| shader throughput vs the measured FMA ceiling ({c['fma_gflops']:.1f} GFLOP/s) | {100 * th['fraction_of_fma_peak_forward']:.1f}% forward ({th['pixel_light_evals_per_s_forward'] / 1e6:.1f} M pixel-light evaluations/s; {th['pixel_light_evals_per_s_forward_backward'] / 1e6:.1f} M/s forward+backward) |",
+             f"| shader throughput vs the measured FMA ceiling ({c['fma_gflops']:.1f} GFLOP/s) | {100 * th['fraction_of_fma_peak_forward_kernel']:.1f}% forward in its kernels' execution time ({100 * th['fraction_of_fma_peak_forward']:.1f}% of wall time; flops counted in the kernels' IR: {th['forward_flops_per_pixel_light']:.0f} per pixel-light); {th['pixel_light_evals_per_s_forward'] / 1e6:.1f} M pixel-light evaluations/s; {th['pixel_light_evals_per_s_forward_backward'] / 1e6:.1f} M/s forward+backward) |",
              "", "| method | height RMSE / spread | normal MAE (deg) | seconds | iterations |", "|---|---|---|---|---|"]
     for name, s in res["fit_summary"].items():
         nm = s.get("normal_mae_deg")
