@@ -9,6 +9,7 @@ from ._base.errors import BumpfitError
 
 def add_fit_options(p, positive_int, finite_float, iterations):
     from ._fit.config import FitConfig
+    from ._scene.scene import LOBES
     d = FitConfig()
     p.add_argument("--optimizer", choices=("adam", "lbfgs", "ncg"), default=d.optimizer,
                    help=f"adam: Dr.Jit's Adam; lbfgs / ncg: optimistix through the JAX bridge (default {d.optimizer})")
@@ -43,7 +44,7 @@ def add_fit_options(p, positive_int, finite_float, iterations):
     p.add_argument("--material-warmup", type=int, default=d.material_warmup, metavar="N",
                    help="with material unknowns: the first N iterations (at most half of them) move "
                         f"only the material (default {d.material_warmup})")
-    p.add_argument("--lobe", choices=("phong", "ggx"), default=None,
+    p.add_argument("--lobe", choices=LOBES, default=None,
                    help="the specular lobe fitted with --fit-specular or an unknown material (default: ggx for "
                         "an unknown material, whose highlights come from a real BSDF; phong otherwise)")
     p.add_argument("--min-view-cos", type=float, default=d.min_view_cos, metavar="C",
@@ -69,11 +70,10 @@ def config_from_args(args, height_shape, normal_model, scheme, material_known=Tr
     H, W = height_shape
     schedule = parse_schedule(args.schedule) if args.schedule else ((H, W),)
     unknown = not material_known
-    d_lobe = FitConfig().lobe
     return FitConfig(optimizer=args.optimizer, iterations=args.iterations, schedule=schedule, lr=args.lr,
                      smoothness=args.smoothness, loss=args.loss, shared_weight=args.shared_weight, backend=args.backend,
                      normal_model=args.normal_model or normal_model, scheme=args.scheme or scheme,
-                     spp=args.spp, supersample=args.supersample, min_view_cos=args.min_view_cos, material_warmup=args.material_warmup, lobe=args.lobe or ('ggx' if unknown else d_lobe), checkpoint_every=args.checkpoint_every, levels=args.levels,
+                     spp=args.spp, supersample=args.supersample, min_view_cos=args.min_view_cos, material_warmup=args.material_warmup, lobe=args.lobe or ("ggx" if unknown else FitConfig.lobe), checkpoint_every=args.checkpoint_every, levels=args.levels,
                      fit_albedo=args.fit_albedo if (args.fit_albedo != "none" or not unknown) else "constant",
                      fit_specular=args.fit_specular or unknown, fit_ior=args.fit_ior or unknown,
                      fit_env_scale=args.fit_env_scale or (unknown and environment),
@@ -95,7 +95,7 @@ def run_fit(targets, cfg, out, resume, progress=True):
                               targets_renderer=targets.renderer, images=len(targets.images),
                               views=len({v for v in (targets.views or []) if v is not None}) or 1)
         written = write_fit_outputs(out, result, normals, targets=targets.images,
-                                    true_height=targets.true_height)
+                                    true_height=targets.true_height, wrap_u=targets.scene.surface.wrap_u)
     return result, written
 
 

@@ -11,42 +11,14 @@ def capture_report(path, data, sphere_fit, title):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from .._base.files import atomic_path, tonemap
-    K = len(data.radiance)
+    from .._base.files import atomic_path
+    from .._capture.ps_report import input_fit_panels
     mask = data.mask
     renders = sphere_fit.renders
-    picks = sorted(set(np.linspace(0, K - 1, min(3, K)).round().astype(int).tolist()))
-    peak = float(np.percentile(np.stack([renders[k] for k in picks])[:, mask], 99.5)) or 1.0
     fig, axes = plt.subplots(3, 6, figsize=(19, 9.5), constrained_layout=True)
-    for c in range(3):
-        if c >= len(picks):
-            for r in range(3):
-                axes[r, c].axis("off")
-            continue
-        k = picks[c]
-        residual = np.abs(renders[k] - data.radiance[k]).mean(-1) / peak * 100
-        axes[0, c].imshow(tonemap(data.radiance[k], 0.9 / peak))
-        axes[0, c].set_title(f"input {data.names[k]}", fontsize=9)
-        axes[1, c].imshow(tonemap(renders[k], 0.9 / peak))
-        axes[1, c].set_title("fit: sphere + height field", fontsize=9)
-        h = axes[2, c].imshow(np.where(mask, residual, np.nan), cmap="magma", vmin=0,
-                              vmax=max(1.0, float(np.percentile(residual[mask], 95))))
-        axes[2, c].set_title("|fit - input|, % of peak (95th pct. cap)", fontsize=9)
-        fig.colorbar(h, ax=axes[2, c], fraction=0.046)
-        for r in range(3):
-            axes[r, c].axis("off")
-
-    def encode(nn):
-        return np.where(mask[..., None], np.clip((nn + 1) / 2, 0, 1), 1.0)
-    axes[0, 3].imshow(encode(sphere_fit.normals))
-    axes[0, 3].set_title("normals of the fitted sphere + height", fontsize=9)
-    if data.normal_gt is not None:
-        axes[0, 4].imshow(encode(data.normal_gt))
-        axes[0, 4].set_title("ground-truth normals", fontsize=9)
-        err = sphere_fit.error_map
-        h = axes[0, 5].imshow(err, cmap="magma", vmin=0, vmax=max(0.05, float(np.percentile(err[mask], 99))))
-        axes[0, 5].set_title(f"angular error (deg), mean {np.mean(err[mask]):.3g}", fontsize=9)
-        fig.colorbar(h, ax=axes[0, 5], fraction=0.046).set_label("degrees (99th percentile cap)")
+    input_fit_panels(fig, axes, data, renders, sphere_fit.normals, sphere_fit.error_map,
+                     fit_title="fit: sphere + height field", normals_title="normals of the fitted sphere + height",
+                     error_floor=0.05)
     result = sphere_fit.result
     W = result.height.shape[1]
     visible = slice(W // 4, 3 * W // 4)             # u in [0.25, 0.75]: the view axis is at u = 0.5

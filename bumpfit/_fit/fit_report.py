@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._base.files import tonemap
+
 
 def _figure():
     import matplotlib
@@ -23,30 +25,6 @@ def _rgb(img) -> np.ndarray:
     if x.shape[-1] == 1:
         x = np.repeat(x, 3, -1)
     return x[..., :3]
-
-
-def _display(img, peak) -> np.ndarray:
-    """HDR to display: divide by the pair's peak, clip, gamma 1/2.2."""
-    return np.clip(img / peak, 0.0, 1.0) ** (1 / 2.2)
-
-
-def _resample(a, shape) -> np.ndarray:
-    """Bilinear resampling (texel centres, edges clamped) of a 2-D array to ``shape``; for
-    display only (the metrics resample the truth with the surface's own wrap)."""
-    a = np.asarray(a, np.float64)
-    if a.shape == tuple(shape):
-        return a
-
-    def axis(n_out, n_in):
-        x = np.clip((np.arange(n_out) + 0.5) * n_in / n_out - 0.5, 0, n_in - 1)
-        i0 = np.floor(x).astype(int)
-        i1 = np.minimum(i0 + 1, n_in - 1)
-        return i0, i1, x - i0
-    r0, r1, fr = axis(shape[0], a.shape[0])
-    c0, c1, fc = axis(shape[1], a.shape[1])
-    top = a[r0][:, c0] * (1 - fc) + a[r0][:, c1] * fc
-    bottom = a[r1][:, c0] * (1 - fc) + a[r1][:, c1] * fc
-    return top * (1 - fr[:, None]) + bottom * fr[:, None]
 
 
 def _fmt(v, spec="{:.3g}"):
@@ -72,7 +50,7 @@ def _image_panels(fig, spec, renders, targets):
         residual = np.abs(f - t).mean(-1) / peak * 100
         for m, (img, name) in enumerate(((t, f"target {k}"), (f, f"fit {k}"))):
             ax = fig.add_subplot(sub[0, 3 * slot + m])
-            ax.imshow(_display(img, peak), interpolation="nearest")
+            ax.imshow(tonemap(img, 1.0 / peak), interpolation="nearest")
             ax.set_title(name, fontsize=9)
             ax.axis("off")
         ax = fig.add_subplot(sub[0, 3 * slot + 2])
@@ -101,11 +79,18 @@ def _outline(ax, observed):
         ax.contour(u, v, observed.astype(float), levels=[0.5], colors="white", linewidths=0.6)
 
 
-def _height_panels(fig, cells, height, observed, true_height):
+def _height_panels(fig, cells, height, observed, true_height, wrap_u):
     H, W = height.shape
     extent, aspect = (0, 1, 1, 0), H / W          # square texels, row 0 at the top
     fit = np.nan_to_num(np.asarray(height, np.float64))
-    truth = None if true_height is None else np.nan_to_num(_resample(true_height, (H, W)))
+    truth = None
+    if true_height is not None:
+        truth = np.asarray(true_height, np.float64)
+        if truth.shape != (H, W):                 # as the metrics resample it
+            from .._base.backend import array_namespace
+            from .params import resample
+            truth = resample(truth, (H, W), wrap_u, array_namespace())
+        truth = np.nan_to_num(truth)
     title = "recovered height (world units)"
     if truth is not None and observed.any():
         fit = fit - (fit - truth)[observed].mean()        # the gauge: align on observed texels
@@ -230,10 +215,10 @@ def _convergence_panel(fig, spec, log):
         ax2.tick_params(labelsize=8)
 
 
-def fit_report(path, result, targets_images, true_height=None):
+def fit_report(path, result, targets_images, true_height=None, wrap_u=True):
     """Write the report figure of a fit (``result``: a FitResult) to ``path`` (PNG, atomically).
     ``targets_images``: the target images, in the order of ``result.renders``; ``true_height``:
-    the world-unit truth at any resolution, or None."""
+    the world-unit truth at any resolution (resampled wrapping in u when ``wrap_u``), or None."""
     from .._base.files import atomic_path
     plt = _figure()
     height = np.asarray(result.height, np.float64)
@@ -245,7 +230,7 @@ def fit_report(path, result, targets_images, true_height=None):
     grid = fig.add_gridspec(3, 4, height_ratios=[0.75, 0.8, 1.1])
     _image_panels(fig, grid[0, :], list(result.renders or []), list(targets_images or []))
     maps = grid[1, :].subgridspec(1, 4)
-    _height_panels(fig, [maps[0, c] for c in range(3)], height, observed, true_height)
+    _height_panels(fig, [maps[0, c] for c in range(3)], height, observed, true_height, wrap_u)
     _coverage_panel(fig, maps[0, 3], result.coverage, observed)
     _latitude_panel(fig, grid[2, :2], metrics)
     _convergence_panel(fig, grid[2, 2:], list(result.log or []))

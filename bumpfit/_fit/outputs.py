@@ -9,7 +9,7 @@ import numpy as np
 from .._base.files import write_csv, write_exr, write_json, write_png
 
 
-def write_fit_outputs(out, result, normals, *, targets=None, true_height=None):
+def write_fit_outputs(out, result, normals, *, targets=None, true_height=None, wrap_u=True):
     """Every output of a fit; with ``targets`` (the target images, in the order of the
     renders) also report.png, with the height error maps when ``true_height`` is given."""
     out = Path(out)
@@ -27,6 +27,6 @@ def write_fit_outputs(out, result, normals, *, targets=None, true_height=None):
     written += ["log.csv", "metrics.json"]
     if targets is not None:
         from .fit_report import fit_report
-        fit_report(out / "report.png", result, targets, true_height=true_height)
+        fit_report(out / "report.png", result, targets, true_height=true_height, wrap_u=wrap_u)
         written.append("report.png")
     return written
