@@ -37,7 +37,7 @@ import drjit as dr
 import numpy as np
 
 from .._base.errors import BumpfitError
-from .._scene.environment import LatLongEnvironment, latlong_directions, latlong_solid_angles
+from .._scene.environment import LatLongEnvironment, latlong_bilinear, latlong_directions, latlong_solid_angles
 from .._scene.scene import DirectionalLight
 from .brdf import schlick_f0
 
@@ -457,9 +457,7 @@ class EnvironmentLighting:
         c = (coeffs[:, None, :] * lam[:, :, None]).reshape(len(ls), -1)          # K, levels * 3
         maps = sh_reconstruct(c, out_dirs, L).reshape(*out_dirs.shape[:2], len(PHONG_LEVELS), 3)
         stack = np.clip(np.moveaxis(maps, 2, 0), 0, None)   # truncation can ring below zero near dark regions
-        self.prefiltered_np = stack
         self.prefiltered = T.Float(stack.astype(np.float64 if T.double else np.float32).ravel())
-        self.albedo_np = lobe_albedo_table()[2]
         dr.make_opaque(self.prefiltered)
 
     def glossy_map(self, rows):
@@ -521,16 +519,7 @@ class EnvironmentLighting:
         log_read = dr.log2(dr.fmax(e * self.options.read_blur, 1.0))
         num, den = 0.0, 0.0
         for j in range(M):
-            u1 = _frac((j + (sub + 0.5) / S) / M)
-            u2 = _frac((j * S + sub) * _GOLDEN + 0.5 / M)
-            cos_h = dr.power(dr.fmax(u1, 1e-7), 1.0 / (e + 1.0))
-            sin_h = dr.safe_sqrt(1.0 - cos_h * cos_h)
-            sp, cp = dr.sincos(2.0 * math.pi * u2)
-            h = (sin_h * cp) * t + (sin_h * sp) * b + cos_h * n
-            vh = dr.dot(v, h)
-            w = 2.0 * vh * h - v
-            nw = dr.dot(n, w)
-            weight = dr.select((vh > 0) & (nw > 0) & (dr.dot(n_geo, w) > 0), nw * vh, 0.0)
+            w, weight = _lobe_sample(j, sub, S, M, 0.0, 0.5 / M, e, n, t, b, n_geo, v)
             num = num + weight * self._prefiltered_trilinear(self.env.to_local(w), log_read)
             den = den + weight
         nv = dr.dot(n, v)
@@ -569,25 +558,8 @@ class EnvironmentLighting:
 
     def _prefiltered_at(self, w, level):
         """Bilinear lookup of level ``level`` (Int) of the prefiltered stack at local directions w."""
-        T = self.T
         H, W = PREFILTER_ROWS, 2 * (PREFILTER_ROWS - 1)
-        w = w * dr.rsqrt(dr.maximum(dr.squared_norm(w), 1e-30))
-        u = dr.atan2(w.x, -w.z) * (0.5 / math.pi)
-        u = u - dr.floor(u)
-        vv = dr.safe_acos(dr.clip(w.y, -1.0, 1.0)) / math.pi
-        x, y = u * W - 0.5, vv * (H - 1)
-        x0, y0 = dr.floor(x), dr.minimum(dr.floor(y), H - 2)
-        fx, fy = x - x0, y - y0
-        j0, i0 = T.Int(x0), T.Int(y0)
-        base = level * (H * W)
-
-        def fetch(i, j):
-            j = (j % W + W) % W
-            idx = T.UInt((base + i * W + j) * 3)
-            return T.Array3(*(dr.gather(T.Float, self.prefiltered, idx + c) for c in range(3)))
-        top = dr.lerp(fetch(i0, j0), fetch(i0, j0 + 1), fx)
-        bot = dr.lerp(fetch(i0 + 1, j0), fetch(i0 + 1, j0 + 1), fx)
-        return dr.lerp(top, bot, fy)
+        return latlong_bilinear(self.prefiltered, (H, W), w, self.T, offset=level * (H * W))
 
     def glossy_quadrature(self, n, n_geo, v, ks, shininess, pixel_id, sub_sample=0, samples_per_pixel=1, rows=None):
         """Blinn-Phong reflection of the sky towards v (unscaled): a quadrature of
@@ -605,19 +577,27 @@ class EnvironmentLighting:
         e = shininess
         total = 0.0
         for j in range(M):
-            u1 = _frac((j + (sub + 0.5) / S) / M + s1)
-            u2 = _frac((j * S + sub) * _GOLDEN + s2)
-            cos_h = dr.power(dr.fmax(u1, 1e-7), 1.0 / (e + 1.0))
-            sin_h = dr.safe_sqrt(1.0 - cos_h * cos_h)
-            sp, cp = dr.sincos(2.0 * math.pi * u2)
-            h = (sin_h * cp) * t + (sin_h * sp) * b + cos_h * n
-            vh = dr.dot(v, h)
-            w = 2.0 * vh * h - v
-            nw = dr.dot(n, w)
-            ok = (vh > 0) & (nw > 0) & (dr.dot(n_geo, w) > 0)
-            total = total + dr.select(ok, nw * vh, 0.0) * sky.eval_local(self.env.to_local(w))
+            w, weight = _lobe_sample(j, sub, S, M, s1, s2, e, n, t, b, n_geo, v)
+            total = total + weight * sky.eval_local(self.env.to_local(w))
         weight = ks * (e + 8.0) / (e + 1.0) / M
         return dr.select(dr.dot(n, v) > 0, total * weight, 0.0)
+
+
+def _lobe_sample(j, sub, S, M, shift1, shift2, e, n, t, b, n_geo, v):
+    """Point j of a pixel's rank-1 lattice of M x S half vectors (sub-sample ``sub`` takes
+    points j S + sub; ``shift1``/``shift2`` move the lattice) drawn from the normalised lobe of
+    width e about n (frame t, b): the reflected direction w and its weight (n . w)(v . h), zero
+    where w or h fall below the perturbed or the base surface."""
+    u1 = _frac((j + (sub + 0.5) / S) / M + shift1)
+    u2 = _frac((j * S + sub) * _GOLDEN + shift2)
+    cos_h = dr.power(dr.fmax(u1, 1e-7), 1.0 / (e + 1.0))
+    sin_h = dr.safe_sqrt(1.0 - cos_h * cos_h)
+    sp, cp = dr.sincos(2.0 * math.pi * u2)
+    h = (sin_h * cp) * t + (sin_h * sp) * b + cos_h * n
+    vh = dr.dot(v, h)
+    w = 2.0 * vh * h - v
+    nw = dr.dot(n, w)
+    return w, dr.select((vh > 0) & (nw > 0) & (dr.dot(n_geo, w) > 0), nw * vh, 0.0)
 
 
 def lighting_of(env, options: EnvLightingOptions | None = None) -> EnvironmentLighting:
@@ -633,14 +613,6 @@ def lighting_of(env, options: EnvLightingOptions | None = None) -> EnvironmentLi
         base = cache[key]
         framed[key] = base if base.env is env else base.framed(env)
     return framed[key]
-
-
-def glossy_rows_for(shininess: float, samples: int, source_rows: int) -> int:
-    """Rows of the prefiltered sky whose texels match the quadrature's spacing: the lobe in
-    directions is about 2 / sqrt(e + 1) radians wide, split by sqrt(M) samples."""
-    spacing = 2.0 / math.sqrt(shininess + 1.0) / math.sqrt(samples)
-    rows = int(2 ** math.ceil(math.log2(max(math.pi / spacing, 8)))) + 1
-    return min(rows, source_rows)
 
 
 def _frac(x):

@@ -119,6 +119,29 @@ class _Rotated:
         return clone
 
 
+def latlong_bilinear(data, shape, w, T, offset=0):
+    """Bilinear lookup of an RGB lat-long map stored flat in ``data`` (Dr.Jit Float, row-major,
+    H x W x 3 starting at texel ``offset``: one level of a stack) towards local directions w:
+    columns texel-centred and wrapping, rows corner-aligned from the +y pole (Mitsuba's envmap)."""
+    H, W = shape
+    w = w * dr.rsqrt(dr.maximum(dr.squared_norm(w), 1e-30))
+    u = dr.atan2(w.x, -w.z) * (0.5 / math.pi)
+    u = u - dr.floor(u)
+    v = dr.safe_acos(dr.clip(w.y, -1.0, 1.0)) / math.pi
+    x, y = u * W - 0.5, v * (H - 1)
+    x0, y0 = dr.floor(x), dr.minimum(dr.floor(y), H - 2)
+    fx, fy = x - x0, y - y0
+    j0, i0 = T.Int(x0), T.Int(y0)
+
+    def fetch(i, j):
+        j = (j % W + W) % W
+        idx = T.UInt((offset + i * W + j) * 3)
+        return T.Array3(*(dr.gather(T.Float, data, idx + c) for c in range(3)))
+    top = dr.lerp(fetch(i0, j0), fetch(i0, j0 + 1), fx)
+    bot = dr.lerp(fetch(i0 + 1, j0), fetch(i0 + 1, j0 + 1), fx)
+    return dr.lerp(top, bot, fy)
+
+
 class LatLongEnvironment(_Rotated):
     """An (H, W, 3) radiance map in lat-long form, with Mitsuba's ``to_world`` and ``scale``."""
 
@@ -143,24 +166,7 @@ class LatLongEnvironment(_Rotated):
 
     def eval_local(self, w):
         """The map's value towards w in its own frame (no scale)."""
-        T, (H, W) = self.T, self.shape
-        w = w * dr.rsqrt(dr.maximum(dr.squared_norm(w), 1e-30))
-        u = dr.atan2(w.x, -w.z) * (0.5 / math.pi)
-        u = u - dr.floor(u)
-        v = dr.safe_acos(dr.clip(w.y, -1.0, 1.0)) / math.pi
-        x, y = u * W - 0.5, v * (H - 1)
-        x0, y0 = dr.floor(x), dr.minimum(dr.floor(y), H - 2)
-        fx, fy = x - x0, y - y0
-        j0 = T.Int(x0)
-        i0 = T.Int(y0)
-
-        def fetch(i, j):
-            j = (j % W + W) % W
-            base = T.UInt(i * W + j) * 3
-            return T.Array3(*(dr.gather(T.Float, self.data, base + c) for c in range(3)))
-        top = dr.lerp(fetch(i0, j0), fetch(i0, j0 + 1), fx)
-        bot = dr.lerp(fetch(i0 + 1, j0), fetch(i0 + 1, j0 + 1), fx)
-        return dr.lerp(top, bot, fy)
+        return latlong_bilinear(self.data, self.shape, w, self.T)
 
     def to_cubemap(self, res: int) -> "CubeMapEnvironment":
         """Resample into six faces (bilinear in the lat-long map)."""

@@ -25,7 +25,6 @@ Mitsuba's own ``aov`` shading normals explain Mitsuba's images.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -278,11 +277,3 @@ def write_capture(folder, ball: Ball, framing: Framing, directions, intensities,
                                       "render_seconds": seconds, "normal_agreement": info.agreement,
                                       "height_true": "height_true.exr (radius units)" if d is not None else None})
     return info
-
-
-def read_ball(folder):
-    """The Ball and Framing a capture folder was rendered with (its ball.json)."""
-    m = json.loads((Path(folder) / "ball.json").read_text())
-    b, f = m["ball"], m["framing"]
-    return Ball(**{k: tuple(v) if isinstance(v, list) else v for k, v in b.items()}), \
-        Framing(**{k: tuple(v) if isinstance(v, list) else v for k, v in f.items()})
