@@ -20,3 +20,10 @@ def fd_step(scale: float, dtype=np.float64) -> float:
     """Central differences balance truncation (eps^2) against rounding (u / eps): eps ~ u^(1/3)
     times the variable's scale is optimal."""
     return float(np.finfo(dtype).eps ** (1 / 3) * max(scale, 1e-300))
+
+
+def one_line_error(capsys) -> str:
+    """The command's stderr: exactly one line, bumpfit's own error, no traceback (returned)."""
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "Traceback" not in err[0] and err[0].startswith("bumpfit: error:"), err
+    return err[0]

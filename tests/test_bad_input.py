@@ -12,6 +12,7 @@ import pytest
 
 from bumpfit._base.files import read_exr, write_exr
 from bumpfit.cli import main
+from helpers import one_line_error
 
 
 @pytest.fixture(scope="module")
@@ -94,12 +95,6 @@ TARGET_CASES = {
 }
 
 
-def _one_line(capsys):
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "Traceback" not in err[0] and err[0].startswith("bumpfit: error:"), err
-    return err[0]
-
-
 @pytest.mark.parametrize("case", sorted(TARGET_CASES))
 def test_bad_targets(case, good_targets, tmp_path, capsys):
     folder = tmp_path / "targets"
@@ -108,13 +103,13 @@ def test_bad_targets(case, good_targets, tmp_path, capsys):
     breaker(folder)
     before = snapshot(folder)
     assert main(["fit", "--targets", str(folder), "--out", str(tmp_path / "out"), "--iterations", "3"]) == 2
-    assert message in _one_line(capsys)
+    assert message in one_line_error(capsys)
     assert snapshot(folder) == before
 
 
 def test_missing_targets_folder(tmp_path, capsys):
     assert main(["fit", "--targets", str(tmp_path / "none"), "--out", str(tmp_path / "o")]) == 2
-    assert "no such targets folder" in _one_line(capsys)
+    assert "no such targets folder" in one_line_error(capsys)
 
 
 def test_output_folder_that_exists_is_not_overwritten(good_targets, tmp_path, capsys):
@@ -123,20 +118,20 @@ def test_output_folder_that_exists_is_not_overwritten(good_targets, tmp_path, ca
     (out / "mine.txt").write_text("keep me")
     before = snapshot(out)
     assert main(["fit", "--targets", str(good_targets), "--out", str(out)]) == 2
-    assert "--force" in _one_line(capsys) and snapshot(out) == before
+    assert "--force" in one_line_error(capsys) and snapshot(out) == before
 
 
 def test_output_folder_that_cannot_be_created(good_targets, tmp_path, capsys):
     blocker = tmp_path / "file"
     blocker.write_text("x")
     assert main(["fit", "--targets", str(good_targets), "--out", str(blocker / "sub")]) == 2
-    assert "cannot create" in _one_line(capsys)
+    assert "cannot create" in one_line_error(capsys)
 
 
 def test_resume_without_a_checkpoint(good_targets, tmp_path, capsys):
     (tmp_path / "o").mkdir()
     assert main(["fit", "--targets", str(good_targets), "--out", str(tmp_path / "o"), "--resume"]) == 2
-    assert "checkpoint" in _one_line(capsys)
+    assert "checkpoint" in one_line_error(capsys)
 
 
 @pytest.mark.parametrize("argv", [["fit", "--targets", "x", "--out", "y", "--normal-model", "blinn"],
@@ -155,12 +150,12 @@ def test_unknown_names_are_usage_errors(argv, capsys):
 
 def test_bad_schedule(good_targets, tmp_path, capsys):
     assert main(["fit", "--targets", str(good_targets), "--out", str(tmp_path / "o"), "--schedule", "8xq"]) == 2
-    assert "schedule" in _one_line(capsys)
+    assert "schedule" in one_line_error(capsys)
 
 
 def test_demo_with_a_missing_envmap(tmp_path, capsys):
     assert main(["demo", "--quick", "--out", str(tmp_path / "d"), "--envmap", str(tmp_path / "none.exr")]) == 2
-    assert "no such image" in _one_line(capsys)
+    assert "no such image" in one_line_error(capsys)
 
 
 def test_a_disk_that_fills_up_mid_write(tmp_path, capsys, monkeypatch):
@@ -185,7 +180,7 @@ def test_a_disk_that_fills_up_mid_write(tmp_path, capsys, monkeypatch):
             raise OSError(errno.ENOSPC, "No space left on device")
     monkeypatch.setattr(OpenEXR, "File", FullDisk)
     assert main(["render", "scenes/polygon.xml", "--out", str(out), "--res", "8", "8", "--force"]) == 2
-    assert "No space left on device" in _one_line(capsys)
+    assert "No space left on device" in one_line_error(capsys)
     assert out.read_bytes() == b"the user's earlier render"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["img.exr"]
 

@@ -20,7 +20,7 @@ from bumpfit._scene.geometry import Sphere
 from bumpfit._scene.height import HeightField, orange_peel
 from bumpfit._scene.scene import Camera, Material, Scene, rotating_light
 from bumpfit.cli import main
-from helpers import central_difference, fd_step
+from helpers import central_difference, fd_step, one_line_error
 
 
 def sky(h=32, w=64):
@@ -255,12 +255,6 @@ def test_version_one_manifest_still_loads(env_targets, tmp_path):
     assert load_targets(folder).scene.environment is None
 
 
-def _one_line(capsys):
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "Traceback" not in err[0] and err[0].startswith("bumpfit: error:"), err
-    return err[0]
-
-
 def _edit(key_path, value=None, delete=False):
     def f(folder):
         m = json.loads((folder / "manifest.json").read_text())
@@ -309,7 +303,7 @@ def test_bad_environment_targets(case, env_targets, tmp_path, capsys):
     before = snapshot(folder)
     out = tmp_path / "out"
     assert main(["fit", "--targets", str(folder), "--out", str(out), "--iterations", "2", "--no-progress"]) == 2
-    assert message in _one_line(capsys)
+    assert message in one_line_error(capsys)
     assert snapshot(folder) == before
 
 

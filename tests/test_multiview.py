@@ -6,6 +6,7 @@ import json
 import pytest
 
 from bumpfit.cli import main
+from helpers import one_line_error
 
 
 @pytest.fixture(scope="module")
@@ -65,6 +66,5 @@ def test_bad_per_image_camera_is_a_one_line_error(turntable, tmp_path, capsys, c
     folder = _broken(turntable, tmp_path, change)
     out = tmp_path / "fit"
     assert main(["fit", "--targets", str(folder), "--out", str(out), "--iterations", "2", "--no-progress"]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and message in err[0] and "Traceback" not in err[0]
+    assert message in one_line_error(capsys)
     assert not out.exists()

@@ -8,6 +8,7 @@ from dataclasses import asdict, dataclass, field
 
 from .._base.errors import BumpfitError
 from .._render.env_lighting import EnvLightingOptions
+from .._scene.scene import LOBES
 from .observe import ObservePolicy
 
 
@@ -66,8 +67,8 @@ class FitConfig:
             raise BumpfitError("joint albedo / specular fitting is implemented for --optimizer adam only")
         if not 0.0 <= self.polar_cap_deg < 90.0:
             raise BumpfitError(f"the polar cap must lie in [0, 90) degrees, got {self.polar_cap_deg}")
-        if self.lobe not in ("phong", "ggx"):
-            raise BumpfitError(f"--lobe must be phong or ggx, got {self.lobe!r}")
+        if self.lobe not in LOBES:
+            raise BumpfitError(f"--lobe must be {' or '.join(LOBES)}, got {self.lobe!r}")
         if not 0.0 <= self.min_view_cos < 1.0:
             raise BumpfitError(f"--min-view-cos must lie in [0, 1), got {self.min_view_cos}")
         if self.levels < 1:

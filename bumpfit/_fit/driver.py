@@ -21,7 +21,7 @@ from .._base.errors import BumpfitError
 from .checkpoint import _adam_states, _restore_adam, _save_checkpoint, load_checkpoint
 from .config import FitConfig
 from .objective import gradient_function
-from .metrics import height_metrics, latitude_table, normal_mae_deg, texel_normals
+from .metrics import height_metrics, latitude_table, normal_mae_deg, polar_caps, texel_normals
 from .params import MaterialParam, Pyramid, resample
 from .shader_problem import ShaderProblem
 
@@ -82,7 +82,8 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
         for s in range(state["stage"], len(cfg.schedule)):
             shape = tuple(cfg.schedule[s])
             mask, coverage = problem.observation(shape, cfg.observe)
-            scored_s = mask & ~polar_caps(shape, cfg.polar_cap_deg) if wrap_u else mask
+            caps = polar_caps(shape, cfg.polar_cap_deg) if wrap_u else np.zeros(shape, bool)
+            scored = mask & ~caps           # the caps are fitted with the rest but scored apart
             param = Pyramid(shape, cfg.levels, wrap_u, mask, T)
             truth_s = resample(truth, shape, wrap_u, T) if truth is not None else None
             resuming = s == state["stage"] and variables is not None
@@ -99,7 +100,7 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                 row = {"stage": s, "iteration": sum(stage_iters[:s]) + it + 1, "resolution": f"{shape[0]}x{shape[1]}",
                        "seconds": time.perf_counter() - t_start, "loss": loss}
                 if truth_s is not None and ((it + 1) % 10 == 0 or it + 1 == stage_iters[s]):
-                    row.update(height_metrics(height_of().reshape(shape) * height_scale, truth_s, scored_s))
+                    row.update(height_metrics(height_of().reshape(shape) * height_scale, truth_s, scored))
                 log.append(row)
                 bar.set_postfix(res=row["resolution"], loss=f"{loss:.3e}", refresh=False)
                 bar.update(1)
@@ -145,8 +146,6 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
     # texel's slope is ill-defined): texels beyond cfg.polar_cap_deg of latitude are fitted like
     # the rest but scored apart, so that "observed" means the part of the map the fit can stand by
     seen = mask
-    caps = polar_caps(shape, cfg.polar_cap_deg) if wrap_u else np.zeros(shape, bool)
-    scored = seen & ~caps
     metrics = {"final_loss": log[-1]["loss"] if log else None, "iterations": cfg.iterations,
                "seconds": time.perf_counter() - t_start, "optimizer": cfg.optimizer, "backend": cfg.backend,
                "observed_fraction": float(scored.mean()), "normal_model": cfg.normal_model, "scheme": cfg.scheme,
@@ -167,18 +166,10 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
             cap_rows = latitude_table(world, truth_f, seen, n_fit, n_true, bands=((90, cap), (-cap, -90)))
             metrics["polar_caps"] = {"cap_deg": cfg.polar_cap_deg, "seen_fraction": float((seen & caps).sum() / max(caps.sum(), 1)),
                                      "bands": cap_rows}
-    mask = scored
-    if not mask.any():
+    if not scored.any():
         metrics["warning"] = "no texel is observed: the targets constrain nothing (check lights and camera)"
-    return FitResult(height=world, observed=mask, log=log, metrics=metrics, renders=renders, coverage=coverage,
+    return FitResult(height=world, observed=scored, log=log, metrics=metrics, renders=renders, coverage=coverage,
                      material=material_values)
-
-
-def polar_caps(shape, cap_deg):
-    """(H, W) bool: the lat-long texels within ``cap_deg`` of either pole (row 0 at +90)."""
-    H, W = shape
-    lat = 90.0 - 180.0 * (np.arange(H) + 0.5) / H
-    return np.repeat((np.abs(lat) > 90.0 - cap_deg)[:, None], W, 1)
 
 
 def partial_context(grads, context):

@@ -39,13 +39,23 @@ def normal_mae_deg(a, b, mask):
 LATITUDE_BANDS = ((90, 70), (70, 45), (45, 15), (15, -15), (-15, -45), (-45, -70), (-70, -90))
 
 
+def texel_latitudes(H):
+    """Latitude (degrees) of each row of an H-row lat-long map, row 0 at the pole +90."""
+    return 90.0 - 180.0 * (np.arange(H) + 0.5) / H
+
+
+def polar_caps(shape, cap_deg):
+    """(H, W) bool: the lat-long texels within ``cap_deg`` of either pole."""
+    H, W = shape
+    return np.repeat((np.abs(texel_latitudes(H)) > 90.0 - cap_deg)[:, None], W, 1)
+
+
 def latitude_table(fit_world, true_world, observed, fit_normals, true_normals, bands=LATITUDE_BANDS):
     """The error by latitude band of a lat-long map (row 0 at the pole +90), over the observed
     texels of each band: how much of the band is observed, its height RMSE relative to the
     spread over all observed texels (after the one gauge offset), its mean normal error. The
     caps beyond 70 degrees are where the map is singular (p_u -> 0) and texels shrink."""
-    H = observed.shape[0]
-    lat = 90.0 - 180.0 * (np.arange(H) + 0.5) / H
+    lat = texel_latitudes(observed.shape[0])
     diff = fit_world - true_world
     if observed.any():
         diff = diff - diff[observed].mean()

@@ -10,6 +10,7 @@ import drjit as dr
 import numpy as np
 
 from .._scene.height import HeightField
+from .._render.brdf import ggx_alpha
 from .._scene.scene import Material
 
 
@@ -157,7 +158,7 @@ class MaterialParam:
         if "shininess" in v:
             out["fitted_lobe"] = self.lobe
             if self.lobe == "ggx":
-                out["fitted_ggx_alpha"] = math.sqrt(2.0 / (v["shininess"] + 2.0))
+                out["fitted_ggx_alpha"] = ggx_alpha(v["shininess"])
         return out
 
 

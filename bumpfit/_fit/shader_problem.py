@@ -166,9 +166,7 @@ class ShaderProblem(Objective):
             if scene.environment is not None and rotation is not None:
                 vscene = replace(vscene, environment=scene.environment.with_frame(
                     to_world=np.asarray(rotation, float)[:3, :3]))
-            hits = trace(vscene, T, cfg.supersample)        # full frame: observability and final renders
-            dr.eval(hits.hit, hits.d, hits.sp.p, hits.sp.p_u, hits.sp.p_v, hits.sp.n, hits.sp.n_u, hits.sp.n_v,
-                    hits.sp.uv)
+            hits = self._trace(vscene)                      # full frame, only to pick the lanes
             samples = view_samples(hits, cam, T, pixel_mask, cfg.min_view_cos)
             idx = samples.pixels
             tg = [T.Array3(*(T.Float(np.ascontiguousarray(targets[k].reshape(-1, 3)[idx, c])) for c in range(3)))
@@ -183,11 +181,14 @@ class ShaderProblem(Objective):
         # normalised as before compaction: per whole pixel (surface or background), image and channel
         self.n_values = max(sum(float(v.samples.whole_pixels) * len(v.images) for v in self.views), 1.0) * 3
 
-    def view_hits(self, view):
-        """A view's full-frame hits (observability, final renders): the analytic trace, again."""
-        hits = trace(view.scene, self.T, self.cfg.supersample)
+    def _trace(self, scene):
+        hits = trace(scene, self.T, self.cfg.supersample)
         dr.eval(hits.hit, hits.d, hits.sp.p, hits.sp.p_u, hits.sp.p_v, hits.sp.n, hits.sp.n_u, hits.sp.n_v, hits.sp.uv)
         return hits
+
+    def view_hits(self, view):
+        """A view's full-frame hits (observability, final renders): the analytic trace, again."""
+        return self._trace(view.scene)
 
     @property
     def hits(self):

@@ -61,10 +61,6 @@ class Targets:
     true_material: dict = None   # what rendered the targets, when the manifest says (for reports only)
     renderer: dict = None        # how they were rendered (for reports only)
 
-    @property
-    def multi_view(self):
-        return any(c is not None for c in (self.cameras or [])) or any(r is not None for r in (self.env_rotations or []))
-
 
 def write_targets(folder, scene, lights, images, angles, height_shape, height_scale, normal_model, scheme,
                   true_height=None, cameras=None, env_rotations=None, views=None, renderer=None):

@@ -32,9 +32,6 @@ def coat_factor(ndl, ndv, ior):
     return transmittance(ndl, ior) * transmittance(ndv, ior) / (t1 * t1)
 
 
-LOBES = ("phong", "ggx")
-
-
 def ggx_alpha(shininess):
     """The GGX roughness whose lobe is as wide as Blinn-Phong's of exponent e: alpha^2 = 2 / (e + 2)."""
     return dr.sqrt(2.0 / (shininess + 2.0)) if isinstance(shininess, dr.ArrayBase) else math.sqrt(2.0 / (shininess + 2.0))

@@ -14,6 +14,9 @@ import numpy as np
 from .._base.errors import BumpfitError
 
 
+LOBES = ("phong", "ggx")      # the specular lobes both renderers evaluate (_render/brdf)
+
+
 @dataclass
 class Material:
     """Lambert + normalised Blinn-Phong + a mirror (environment reflection) weight.
@@ -38,8 +41,8 @@ class Material:
 
     def __post_init__(self):
         import drjit as dr
-        if self.lobe not in ("phong", "ggx"):
-            raise BumpfitError(f"unknown lobe {self.lobe!r}; choose phong or ggx")
+        if self.lobe not in LOBES:
+            raise BumpfitError(f"unknown lobe {self.lobe!r}; choose {' or '.join(LOBES)}")
         if hasattr(self.albedo, "eval_rgb") or any(isinstance(v, dr.ArrayBase) for v in
                                                    (self.albedo, self.ks, self.shininess, self.kr, self.ior)):
             return          # differentiable parameters being optimised or checked: not user input
