@@ -209,13 +209,17 @@ def add_commands(sub, add_device_options, positive_int, finite_float):
     p.set_defaults(func=cmd_fit_ps)
 
     d = sub.add_parser("demo", help="the orange-texture recovery demo (no files needed)",
-                       description="Render a procedural orange under a light circling it, recover its peel's "
-                                   "height map from flat, and report.")
+                       description="Photograph a procedural orange with Mitsuba (its own glossy BSDF over its "
+                                   "bumpmap, a real sky, a turntable and a light rig), recover its peel's height "
+                                   "map and material from flat with bumpfit's shader, and report.")
     d.add_argument("--out", default="bumpfit-demo", help="output folder (default ./bumpfit-demo)")
-    d.add_argument("--seed", type=int, default=0, help="seed of the procedural peel (default 0)")
-    d.add_argument("--envmap", default=None, help="a lat-long EXR environment (default: the embedded one)")
-    d.add_argument("--lights", type=positive_int, default=8, help="light positions around the fruit (default 8)")
-    d.add_argument("--quick", action="store_true", help="a small configuration (seconds; used by the tests)")
+    d.add_argument("--seed", type=int, default=0, help="seed of the procedural peel and the photographs' noise "
+                                                       "(default 0)")
+    d.add_argument("--envmap", default=None, help="a lat-long HDR probe (.exr or .hdr) for the room (default: "
+                                                  "Mitsuba's sunsky, baked at run time)")
+    d.add_argument("--views", type=positive_int, default=None, help="turntable azimuths per camera ring (default 4)")
+    d.add_argument("--lights", type=positive_int, default=None, help="lights of the rig per view (default 4)")
+    d.add_argument("--quick", action="store_true", help="a small configuration: a look in under 30 s")
     d.add_argument("--force", action="store_true", help="write into an existing output folder")
     d.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_device_options(d)

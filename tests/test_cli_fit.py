@@ -61,11 +61,17 @@ def test_demo_with_an_envmap_file(tmp_path):
 def test_demo_quick(tmp_path, capsys):
     out = tmp_path / "demo"
     assert main(["demo", "--quick", "--out", str(out), "--no-progress", "--seed", "3"]) == 0
-    for n in ("report.png", "orange.gif", "photo_vs_bump.png", "height_true.exr", "height_fit.exr",
+    for n in ("report.png", "orange.gif", "orange.png", "height_true.exr", "height.exr", "normals.exr",
               "metrics.json", "log.csv"):
         assert (out / n).is_file(), n
     m = json.loads((out / "metrics.json").read_text())
     assert m["seed"] == 3 and m["height_rel_rmse"] is not None and np.isfinite(m["height_rel_rmse"])
+    # the photographs are Mitsuba's, its own BSDF; the fit was not told the material
+    assert "Mitsuba" in m["targets_renderer"]["renderer"] and "roughplastic" in m["targets_renderer"]["bsdf"]
+    assert m["true_material"]["type"] == "roughplastic" and "albedo" in m["recovered_material"]
+    assert len(m["recovered_material"]["falloff"]) > 2 and 0 < m["fitted_ggx_alpha"] < 1
     assert read_image(out / "report.png").shape[2] in (3, 4)
+    gif = read_image(out / "orange.png")
+    assert gif.shape[0] >= 384 and gif.shape[1] >= 3 * 384      # three 384^2 panels
     text = capsys.readouterr().out
     assert "wrote to" in text and "report.png" in text

@@ -29,8 +29,10 @@ class FitConfig:
     fit_specular: bool = False            # recover ks and the shininess jointly
     fit_ior: bool = False                 # recover a dielectric coat's index (Material.ior) jointly
     fit_env_scale: bool = False           # recover the environment's brightness relative to the lights
+    fit_falloff: bool = False             # recover the diffuse term's falloff towards grazing (Material.falloff)
     material_lr_scale: float = 10.0       # the material unknowns' step relative to lr (see _run_adam)
     material_warmup: int = 150             # iterations in which only the material unknowns move
+    polish_iterations: int = 0            # adam: the last stage's final iterations as L-BFGS on the height alone
     levels: int = 5                       # pyramid levels of the height parametrisation (1: plain texels)
     smoothness: float = 1e-6
     loss: str = "l2"
@@ -59,10 +61,10 @@ class FitConfig:
             raise BumpfitError(f"need at least one iteration per stage ({len(self.schedule)} stages)")
         if self.fit_albedo not in ("none", "constant", "texel"):
             raise BumpfitError(f"--fit-albedo must be none, constant or texel, got {self.fit_albedo!r}")
-        if (self.fit_albedo != "none" or self.fit_specular or self.fit_ior or self.fit_env_scale) \
+        if (self.fit_albedo != "none" or self.fit_specular or self.fit_ior or self.fit_env_scale or self.fit_falloff) \
                 and self.backend != "shader":
             raise BumpfitError("recovering the material is implemented for the shader backend only")
-        if (self.fit_albedo not in ("none", "constant") or self.fit_specular or self.fit_ior or self.fit_env_scale) \
+        if (self.fit_albedo not in ("none", "constant") or self.fit_specular or self.fit_ior or self.fit_env_scale or self.fit_falloff) \
                 and self.optimizer != "adam":
             raise BumpfitError("joint albedo / specular fitting is implemented for --optimizer adam only")
         if not 0.0 <= self.polar_cap_deg < 90.0:

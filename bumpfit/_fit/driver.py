@@ -38,7 +38,7 @@ class FitResult:
 
 
 def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=None, progress=True,
-        checkpoint=None, resume=False, pixel_mask=None, cameras=None, env_rotations=None):
+        checkpoint=None, resume=False, pixel_mask=None, cameras=None, env_rotations=None, start_height=None):
     """Recover the height map. ``truth`` (world units, any resolution) enables error metrics.
 
     checkpoint: a path written every ``cfg.checkpoint_every`` iterations and on Ctrl-C;
@@ -72,6 +72,8 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
     t_start = time.perf_counter() - state["elapsed"]
     # optimiser variables mid-stage (by name); composed height (D units) and material unknowns
     variables, height, mvalues = state["values"], state["height"], state.get("material")
+    if height is None and start_height is not None:     # a starting height (world units), any resolution
+        height = np.asarray(start_height, np.float64) / height_scale
     env_scale0 = scene.environment.scale if scene.environment is not None else 1.0
     if cfg.fit_env_scale and scene.environment is None:
         raise BumpfitError("--fit-env-scale needs targets with an environment")
@@ -117,8 +119,19 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
             grads = partial_context(gradient_function(objective, freeze=problem.freezable), (problem, param, mparam))
             if cfg.optimizer == "adam":
                 warmup = min(cfg.material_warmup, stage_iters[s] // 2) if (s == 0 and mparam.size) else 0
-                variables = _run_adam(grads, param, cfg, variables, start_it, stage_iters[s],
-                                      state["adam"] if resuming else None, record, save, T, warmup=warmup)
+                polish = cfg.polish_iterations if s + 1 == len(cfg.schedule) else 0
+                adam_iters = stage_iters[s] - polish
+                if start_it < adam_iters:
+                    variables = _run_adam(grads, param, cfg, variables, start_it, adam_iters,
+                                          state["adam"] if resuming else None, record, save, T, warmup=warmup)
+                if polish:
+                    # the height's low frequencies converge slowly under Adam (its steps do not
+                    # shrink with the curvature): quasi-Newton steps on the height, material held
+                    fixed = {k: v for k, v in variables.items() if k != "x"}
+                    x = _run_optimistix(grads, param, replace(cfg, optimizer="lbfgs"), variables["x"], polish,
+                                        lambda it, *a: record(adam_iters + it, *a), T, fixed=fixed,
+                                        history=10)
+                    variables = dict(variables, x=x)
             else:
                 variables = {"x": _run_optimistix(grads, param, cfg, variables["x"], stage_iters[s], record, T)}
             coeffs = variables["x"]
@@ -217,17 +230,22 @@ def _run_adam(grads, param, cfg, variables, start_it, n_iters, adam, record, sav
     return snapshot()
 
 
-def _run_optimistix(grads, param, cfg, coeffs, n_iters, record, T):
+def _run_optimistix(grads, param, cfg, coeffs, n_iters, record, T, fixed=None, history=10):
+    """An optimistix minimiser over the height coefficients; ``fixed``: other named variables
+    (the material) held at their values."""
     from .jax_bridge import minimise
     evals = {"n": 0}
+    held = {k: T.Float(np.asarray(v, np.float32)) for k, v in (fixed or {}).items()}
+    dr.make_opaque(held)
 
     def value_and_grad(x):
         x = T.Float(np.asarray(x, np.float32))
-        loss, g = grads({"x": x})
+        dr.make_opaque(x)
+        loss, g = grads({"x": x, **held})
         value = float(loss[0])
         if evals["n"] < n_iters:          # an iteration = one loss-and-gradient evaluation
             record(evals["n"], value, lambda: np.array(param.compose(x), dtype=np.float64))
         evals["n"] += 1
         return value, np.array(g["x"], dtype=np.float64)
-    x, _ = minimise(value_and_grad, coeffs, cfg.optimizer, max_steps=n_iters)
+    x, _ = minimise(value_and_grad, coeffs, cfg.optimizer, max_steps=n_iters, history=history)
     return x

@@ -215,7 +215,7 @@ def _convergence_panel(fig, spec, log):
         ax2.tick_params(labelsize=8)
 
 
-def fit_report(path, result, targets_images, true_height=None, wrap_u=True):
+def fit_report(path, result, targets_images, true_height=None, wrap_u=True, caption=None):
     """Write the report figure of a fit (``result``: a FitResult) to ``path`` (PNG, atomically).
     ``targets_images``: the target images, in the order of ``result.renders``; ``true_height``:
     the world-unit truth at any resolution (resampled wrapping in u when ``wrap_u``), or None."""
@@ -240,7 +240,7 @@ def fit_report(path, result, targets_images, true_height=None, wrap_u=True):
         title += f", {metrics['optimizer']} / {metrics.get('backend', '?')}"
     if metrics.get("height_rel_rmse") is not None:
         title += f", height rel. RMSE {metrics['height_rel_rmse']:.3g}"
-    fig.suptitle(title, fontsize=13)
+    fig.suptitle(title + (f"\n{caption}" if caption else ""), fontsize=13 if not caption else 12)
     try:
         with atomic_path(path, suffix=".png") as tmp:
             fig.savefig(tmp, dpi=100, format="png")

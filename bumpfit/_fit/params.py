@@ -10,7 +10,7 @@ import drjit as dr
 import numpy as np
 
 from .._scene.height import HeightField
-from .._render.brdf import ggx_alpha
+from .._render.brdf import FALLOFF_KNOTS, ggx_alpha
 from .._scene.scene import Material
 
 
@@ -93,7 +93,8 @@ class MaterialParam:
         self.slots = {}
         k = n_albedo
         for name, n in (("specular", 2 if cfg.fit_specular else 0), ("ior", 1 if cfg.fit_ior else 0),
-                        ("env_scale", 1 if cfg.fit_env_scale else 0)):
+                        ("env_scale", 1 if cfg.fit_env_scale else 0),
+                        ("falloff", FALLOFF_KNOTS - 1 if cfg.fit_falloff else 0)):
             if n:
                 self.slots[name] = k
                 k += n
@@ -117,6 +118,7 @@ class MaterialParam:
         """A Material whose fitted fields are Dr.Jit expressions of m."""
         cfg = self.cfg
         albedo, ks, e, ior = self.base.albedo, self.base.ks, self.base.shininess, self.base.ior
+        falloff = self.base.falloff
         if cfg.fit_albedo == "texel":
             albedo = AlbedoTexture(self, m)
         if "specular" in self.slots:
@@ -124,7 +126,10 @@ class MaterialParam:
             e = dr.exp(self._at(m, self.slots["specular"] + 1))
         if "ior" in self.slots:
             ior = 1.0 + dr.exp(self._at(m, self.slots["ior"]))
-        return Material(albedo=albedo, ks=ks, shininess=e, kr=self.base.kr, ior=ior, lobe=self.lobe)
+        if "falloff" in self.slots:         # log knots, the last (normal incidence) fixed at 1
+            k0 = self.slots["falloff"]
+            falloff = [dr.exp(self._at(m, k0 + k)) for k in range(FALLOFF_KNOTS - 1)] + [1.0]
+        return Material(albedo=albedo, ks=ks, shininess=e, kr=self.base.kr, ior=ior, lobe=self.lobe, falloff=falloff)
 
     def env_scale(self, m):
         """The environment's scale as a Dr.Jit expression of m, or None when it is not fitted."""
@@ -143,6 +148,9 @@ class MaterialParam:
             out["ior"] = float(1.0 + np.exp(m_np[self.slots["ior"]]))
         if "env_scale" in self.slots:
             out["env_scale"] = float(np.exp(m_np[self.slots["env_scale"]]))
+        if "falloff" in self.slots:
+            k0 = self.slots["falloff"]
+            out["falloff"] = np.exp(m_np[k0:k0 + FALLOFF_KNOTS - 1]).tolist() + [1.0]
         return out
 
     def describe(self, m_np, observed):
@@ -152,7 +160,7 @@ class MaterialParam:
             per_texel = v["albedo"].reshape(-1, 3)
             keep = observed.ravel() if observed.any() else np.ones(len(per_texel), bool)
             out["fitted_albedo_mean_observed"] = per_texel[keep].mean(0).tolist()
-        for key in ("ks", "shininess", "ior", "env_scale"):
+        for key in ("ks", "shininess", "ior", "env_scale", "falloff"):
             if key in v:
                 out[f"fitted_{key}"] = v[key]
         if "shininess" in v:

@@ -111,6 +111,9 @@ def _spread(scene, width, T):
     m = scene.material
     changes = {f.name: _broadcast(getattr(m, f.name), width, T) for f in fields(m)
                if isinstance(getattr(m, f.name), dr.ArrayBase) and dr.width(getattr(m, f.name)) == 1}
+    if isinstance(m.falloff, (list, tuple)):
+        changes["falloff"] = [_broadcast(k, width, T) if isinstance(k, dr.ArrayBase) and dr.width(k) == 1 else k
+                              for k in m.falloff]
     if changes:
         scene = replace(scene, material=replace(m, **changes))
     env = scene.environment
@@ -237,22 +240,18 @@ class ShaderProblem(Objective):
         so that a constant albedo can be solved for in closed form (see ``loss``)."""
         T, cfg = self.T, self.cfg
         scene = _spread(scene, view.samples.surface_pixels, T)
-        m = scene.material
-        if split:
-            parts = [replace(scene, material=replace(m, albedo=(1.0, 1.0, 1.0), ks=0.0, kr=0.0)),
-                     replace(scene, material=replace(m, albedo=(0.0, 0.0, 0.0)))]
-        else:
-            parts = [replace(scene, material=m)]
-        sums = [[0.0] * len(view.device_lights) for _ in parts]
+        K = len(view.device_lights)
+        sums = [[0.0] * K, [0.0] * K] if split else [[0.0] * K]
         for hs in view.samples.samples:
             normal, _ = shade_normals(scene, hs, T, cfg.normal_model, cfg.scheme)
-            for p, part in enumerate(parts):
-                env = environment_term(part, hs, normal, T, cfg.env)
-                if env is not None and split and p == 1:
-                    env = dr.select(hs.hit, env, 0.0)       # (all lanes hit: the background is never here)
-                for k, light in enumerate(view.device_lights):
-                    rad = shade(part, hs, normal, light, T)
-                    sums[p][k] = sums[p][k] + (rad + env if env is not None else rad)
+            # every lane hits the surface (the background is never here); one evaluation of each
+            # term gives both parts of the split
+            env = environment_term(scene, hs, normal, T, cfg.env, parts=split)
+            env = None if env is None else (env if split else (env,))
+            for k, light in enumerate(view.device_lights):
+                rad = shade(scene, hs, normal, light, T, parts=split)
+                for p, part in enumerate(rad if split else (rad,)):
+                    sums[p][k] = sums[p][k] + (part + env[p] if env is not None else part)
         n = len(view.samples.samples)
         out = [[s / n for s in row] for row in sums]
         return out if split else out[0]

@@ -19,14 +19,17 @@ def make_normalizer(spec: str):
 
 
 def render_scene(scene, backend="shader", normal_model="tangent", scheme="bilinear", spp=16, seed=0,
-                 normalization="exact", integrator=None, passes="separate"):
+                 normalization="exact", integrator=None, passes="separate", environment_emitter=None):
     """Render the scene's lights together (summed) into an (H, W, 3) float32 array.
 
     Mitsuba, ``passes="separate"`` (default): light is additive, so the environment (``path``
     at max_depth 2: direct light, which is all a convex surface receives) and each light
     (``direct``) are rendered apart, each at ``spp`` with its own seed, and summed. Rendered
     together, the path tracer picks one emitter per sample, and that choice puts noise of
-    about 1 / sqrt(spp / emitters) on every light's share; ``"joint"`` keeps that."""
+    about 1 / sqrt(spp / emitters) on every light's share; ``"joint"`` keeps that.
+    ``environment_emitter``: Mitsuba, a function of the scene's environment (turned to this
+    image) giving the emitter that lights the environment pass in its place (sunsky_emitter:
+    the emitter a map was baked from)."""
     import numpy as np
     if backend == "shader" and getattr(scene, "target_bsdf", None) is not None:
         raise BumpfitError(f"Mitsuba's {scene.target_bsdf.type} is not a material the shader models; "
@@ -43,6 +46,8 @@ def render_scene(scene, backend="shader", normal_model="tangent", scheme="biline
         if normalization not in (None, "exact"):
             raise BumpfitError("normalization cube maps are a shader feature; use --backend shader")
         from dataclasses import replace
+        if environment_emitter is not None and passes == "joint":
+            raise BumpfitError("an environment emitter replaces the environment pass: use passes='separate'")
         if passes == "joint" or (scene.environment is None and len(scene.lights) <= 1):
             integ = integrator or ("path" if scene.environment is not None else "direct")
             img = mi.render(mi.load_dict(scene_dict(scene, normal_model, scheme, integ, max_depth=2)), spp=spp, seed=seed)
@@ -53,7 +58,10 @@ def render_scene(scene, backend="shader", normal_model="tangent", scheme="biline
         parts += [(replace(scene, lights=[light], environment=None), integrator or "direct") for light in scene.lights]
         total = 0.0
         for k, (part, integ) in enumerate(parts):
-            ms = mi.load_dict(scene_dict(part, normal_model, scheme, integ, max_depth=2))
+            d = scene_dict(part, normal_model, scheme, integ, max_depth=2)
+            if environment_emitter is not None and part.environment is not None:
+                d["environment"] = environment_emitter(part.environment)
+            ms = mi.load_dict(d)
             total = total + np.array(mi.render(ms, spp=spp, seed=seed * 1000 + k), dtype=np.float64)[..., :3]
         return np.asarray(total, dtype=np.float32)
     raise BumpfitError(f"unknown backend {backend!r}; choose shader or mitsuba")

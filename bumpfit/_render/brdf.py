@@ -32,6 +32,27 @@ def coat_factor(ndl, ndv, ior):
     return transmittance(ndl, ior) * transmittance(ndv, ior) / (t1 * t1)
 
 
+FALLOFF_KNOTS = 9      # knots of a recovered diffuse falloff, uniform in sqrt(mu): dense at grazing
+
+
+def as_knots(knots):
+    """A falloff's knots as Dr.Jit values or Python floats (numpy scalars do not mix with Dr.Jit)."""
+    return [k if isinstance(k, dr.ArrayBase) else float(k) for k in knots]
+
+
+def falloff_curve(mu, knots):
+    """A diffuse term's angular falloff t(mu), piecewise linear over ``knots`` (t at
+    sqrt(mu) = k / (K - 1), k = 0..K-1), as a sum of hat functions so that its gradient with
+    respect to each knot is a reduction, not a scatter into K slots shared by every lane."""
+    knots = as_knots(knots)
+    K = len(knots)
+    x = dr.sqrt(dr.clip(mu, 0.0, 1.0)) * (K - 1)
+    t = 0.0
+    for k, w in enumerate(knots):
+        t = t + w * dr.fmax(1.0 - dr.abs(x - k), 0.0)
+    return t
+
+
 def ggx_alpha(shininess):
     """The GGX roughness whose lobe is as wide as Blinn-Phong's of exponent e: alpha^2 = 2 / (e + 2)."""
     return dr.sqrt(2.0 / (shininess + 2.0)) if isinstance(shininess, dr.ArrayBase) else math.sqrt(2.0 / (shininess + 2.0))
@@ -62,13 +83,18 @@ def ggx_lobe_cos(ndl, ndv, ndh, vdh, shininess, ior):
     return fresnel * D * G * 0.25
 
 
-def brdf_cos(normal, l, v, albedo, ks: float, shininess: float, ior=None, lobe="phong"):
-    """f(l, v) max(n . l, 0) for Lambert (optionally under a dielectric coat, see Material) +
-    a specular lobe about the unit normal: normalised Blinn-Phong, or GGX (ggx_lobe_cos)."""
+def brdf_cos_parts(normal, l, v, ks, shininess: float, ior=None, lobe="phong", falloff=None):
+    """The two parts of f(l, v) max(n . l, 0): the diffuse term per unit albedo (Lambert,
+    optionally under a dielectric coat or with a recovered separable falloff t(n . l) t(n . v),
+    see Material) and the specular lobe about the unit normal (normalised Blinn-Phong, or GGX:
+    ggx_lobe_cos). Apart, so that a fit can solve for a constant albedo in closed form."""
     ndl = dr.fmax(dr.dot(normal, l), 0.0)
-    value = albedo * (ndl / math.pi)
-    if ior is not None:
-        value = value * coat_factor(ndl, dr.fmax(dr.dot(normal, v), 0.0), ior)
+    diffuse = ndl / math.pi
+    if falloff is not None:
+        diffuse = diffuse * falloff_curve(ndl, falloff) * falloff_curve(dr.fmax(dr.dot(normal, v), 0.0), falloff)
+    elif ior is not None:
+        diffuse = diffuse * coat_factor(ndl, dr.fmax(dr.dot(normal, v), 0.0), ior)
+    spec = 0.0
     if isinstance(ks, dr.ArrayBase) or ks:
         h = l + v
         h = h * dr.rsqrt(dr.maximum(dr.squared_norm(h), 1e-20))   # l = -v gives h = 0: no NaN
@@ -78,5 +104,11 @@ def brdf_cos(normal, l, v, albedo, ks: float, shininess: float, ior=None, lobe="
                                      shininess, ior)
         else:
             spec = ks * (shininess + 8) / (8 * math.pi) * dr.power(ndh, shininess) * ndl
-        value += dr.select(dr.dot(normal, v) > 0, spec, 0.0)
-    return value
+        spec = dr.select(dr.dot(normal, v) > 0, spec, 0.0)
+    return diffuse, spec
+
+
+def brdf_cos(normal, l, v, albedo, ks: float, shininess: float, ior=None, lobe="phong", falloff=None):
+    """f(l, v) max(n . l, 0): albedo times the diffuse part plus the specular lobe (brdf_cos_parts)."""
+    diffuse, spec = brdf_cos_parts(normal, l, v, ks, shininess, ior, lobe, falloff)
+    return albedo * diffuse + spec

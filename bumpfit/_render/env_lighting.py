@@ -59,6 +59,7 @@ class EnvLightingOptions:
     extract_suns: bool = True      # take compact bright regions out as directional lights
     sun_share: float = 0.02        # ... holding at least this share of the map's power
     sun_radius_deg: float = 6.0    # ... within this angle of their centre
+    sun_lights: int = 1            # directional lights per source (> 1: its extent, see extract_suns)
 
     def key(self):
         return astuple(self)
@@ -232,6 +233,31 @@ def coat_band_ratios(order, ior, T):
             for l in range(order + 1)]
 
 
+_FALLOFF = {}
+
+
+def falloff_band_table(order: int) -> np.ndarray:
+    """(FALLOFF_KNOTS, order + 1): per knot k, the Funk-Hecke factors of mu hat_k(mu) over those
+    of the clamped cosine, hat_k the knot's hat function (brdf.falloff_curve): the bands of a
+    recovered falloff's kernel mu t(mu) are these rows weighted by the knots, linear in them."""
+    if order not in _FALLOFF:
+        from .brdf import FALLOFF_KNOTS
+        x, w = np.polynomial.legendre.leggauss(512)
+        mu, w = 0.5 * (x + 1), 0.5 * w
+        P = [np.ones_like(mu), mu]
+        for l in range(2, order + 1):
+            P.append(((2 * l - 1) * mu * P[-1] - (l - 1) * P[-2]) / l)
+        P = np.stack(P[:order + 1])
+        A = np.array([clamped_cosine_band(l) for l in range(order + 1)])
+        s = np.sqrt(mu) * (FALLOFF_KNOTS - 1)
+        rows = []
+        for k in range(FALLOFF_KNOTS):
+            B = 2 * np.pi * (P * (w * mu * np.maximum(1.0 - np.abs(s - k), 0.0))).sum(1)
+            rows.append(np.where(A != 0, B / np.where(A != 0, A, 1.0), 0.0))
+        _FALLOFF[order] = np.stack(rows)
+    return _FALLOFF[order]
+
+
 _ALBEDO = {}
 
 
@@ -316,14 +342,17 @@ def _components(mask):
     return roots[left]
 
 
-def extract_suns(radiance, directions, solid_angles, share, radius_deg):
+def extract_suns(radiance, directions, solid_angles, share, radius_deg, lights_per_sun=1):
     """Split an (H, W, 3) map into compact bright sources and the rest.
 
     A source is a connected region of texels brighter than 50x the map's median luminance (and
     1% of its peak), holding at least ``share`` of the map's power and lying within
     ``radius_deg`` of its power-weighted centre. Its texels are filled with the median of a
     ring around it; what they held above that level becomes a directional light whose
-    irradiance vector is the sum of (L - fill) dOmega w. Returns ([(direction, rgb)], sky)."""
+    irradiance vector is the sum of (L - fill) dOmega w. With ``lights_per_sun`` N > 1 the
+    source keeps its extent: its texels go to the nearest of its N brightest and each group
+    becomes a light (a sun spread over a few texels blurs a glossy highlight by its width, which
+    a single direction misses). Returns ([(direction, rgb)], sky)."""
     Y = radiance @ LUMINANCE
     power = Y * solid_angles
     total = float(power.sum())
@@ -356,11 +385,16 @@ def extract_suns(radiance, directions, solid_angles, share, radius_deg):
             region = region | grown
         w = directions[region]
         excess = np.clip(radiance[region] - fill, 0, None) * solid_angles[region][:, None]    # P, 3
-        vec = (excess @ LUMINANCE)[:, None] * w
-        direction = vec.sum(0) / max(np.linalg.norm(vec.sum(0)), 1e-30)
-        irradiance = (excess * (w @ direction)[:, None]).sum(0)
+        seeds = np.argsort(-(excess @ LUMINANCE))[:max(1, int(lights_per_sun))]
+        group = np.argmax(w @ w[seeds].T, axis=1)
+        for g in range(len(seeds)):
+            part, wg = excess[group == g], w[group == g]
+            vec = (part @ LUMINANCE)[:, None] * wg
+            if not vec.any():
+                continue
+            direction = vec.sum(0) / max(np.linalg.norm(vec.sum(0)), 1e-30)
+            suns.append((direction, (part * (wg @ direction)[:, None]).sum(0)))
         sky[region] = fill
-        suns.append((direction, irradiance))
     return suns, sky
 
 
@@ -405,7 +439,8 @@ class EnvironmentLighting:
         H, W = radiance.shape[:2]
         dirs, omega = latlong_directions(H, W), latlong_solid_angles(H, W)
         if options.extract_suns:
-            suns, sky = extract_suns(radiance, dirs, omega, options.sun_share, options.sun_radius_deg)
+            suns, sky = extract_suns(radiance, dirs, omega, options.sun_share, options.sun_radius_deg,
+                                     options.sun_lights)
         else:
             suns, sky = [], radiance
         self.sun_local = [d for d, _ in suns]                        # the map's own frame
@@ -464,6 +499,20 @@ class EnvironmentLighting:
         if rows not in self._glossy:
             self._glossy[rows] = LatLongEnvironment(downsample_latlong(self.sky, rows).astype(np.float32), T=self.T)
         return self._glossy[rows]
+
+    def irradiance_falloff(self, n, knots):
+        """Diffuse irradiance of the sky at world normals n (unscaled) through a recovered
+        falloff: the kernel mu t(mu) in place of the clamped cosine (falloff_band_table)."""
+        local = self.env.to_local(n)
+        basis = sh_basis(local.x, local.y, local.z, self.options.sh_order)
+        from .brdf import as_knots
+        table = falloff_band_table(self.options.sh_order)
+        knots = as_knots(knots)
+        ratios = [sum(float(table[k, l]) * w for k, w in enumerate(knots)) for l in range(table.shape[1])]
+        e = 0.0
+        for k, c in zip(self.sh_used, self.sh):
+            e = e + basis[k] * c * ratios[self.sh_band[k]]
+        return dr.fmax(e, 0.0)
 
     def irradiance(self, n, ior=None):
         """Diffuse irradiance of the sky at world normals n (unscaled), clamped at zero. With a

@@ -18,7 +18,7 @@ import drjit as dr
 import numpy as np
 
 from .._scene.environment import reflect
-from .brdf import brdf_cos, transmittance
+from .brdf import brdf_cos_parts, falloff_curve, transmittance
 from .._base.errors import BumpfitError
 from .._scene.normals import MODELS, perturbed_normal
 from .._scene.scene import DirectionalLight, PointLight
@@ -123,20 +123,24 @@ def light_at(light, p, T):
     raise BumpfitError(f"unsupported light {type(light).__name__}")
 
 
-def shade(scene, hits, normal, light, T):
-    """Radiance towards the camera from one light, per sample."""
+def shade(scene, hits, normal, light, T, parts=False):
+    """Radiance towards the camera from one light, per sample. With ``parts``: (the diffuse
+    part per unit albedo, the rest), so that a fit can solve for a constant albedo."""
     sp = hits.sp
     l, E = light_at(light, sp.p, T)
     lit = hits.hit & (dr.dot(sp.n, l) > 0)                    # the base surface's attached shadow
     m = scene.material
-    value = brdf_cos(normal, l, -hits.d, _albedo(m, sp.uv, T), m.ks, m.shininess, m.ior, m.lobe)
-    return dr.select(lit, value * E, 0.0)
+    diffuse, spec = brdf_cos_parts(normal, l, -hits.d, m.ks, m.shininess, m.ior, m.lobe, m.falloff)
+    if parts:
+        return dr.select(lit, diffuse * E, 0.0), dr.select(lit, spec * E, 0.0)
+    return dr.select(lit, (_albedo(m, sp.uv, T) * diffuse + spec) * E, 0.0)
 
 
-def environment_term(scene, hits, normal, T, options=None):
+def environment_term(scene, hits, normal, T, options=None, parts=False):
     """What the environment adds towards the camera: on hits its suns, the sky's diffuse
     irradiance and glossy reflection and the mirror term kr env(reflect(-v, n')); elsewhere the
-    visible background. None without an environment."""
+    visible background. None without an environment. With ``parts``: (the diffuse part per
+    unit albedo, the rest), as shade's."""
     from .env_lighting import lighting_of
     env = scene.environment
     if env is None:
@@ -145,24 +149,31 @@ def environment_term(scene, hits, normal, T, options=None):
     v = -hits.d
     light = lighting_of(env, options)
     scale = env.scale
-    albedo = _albedo(m, sp.uv, T)
-    if m.ior is None:
-        radiance = albedo * light.irradiance(normal) * (scale / math.pi)
+    if m.falloff is not None:       # a recovered falloff: t(n . w) on the way in, t(n . v) out
+        outgoing = falloff_curve(dr.fmax(dr.dot(normal, v), 0.0), m.falloff)
+        diffuse = light.irradiance_falloff(normal, m.falloff) * (outgoing * scale / math.pi)
+    elif m.ior is None:
+        diffuse = light.irradiance(normal) * (scale / math.pi)
     else:   # the coat weighs the sky by t(n . w) on the way in and t(n . v) on the way out
         t1 = 1.0 - ((m.ior - 1.0) / (m.ior + 1.0)) ** 2
         outgoing = transmittance(dr.fmax(dr.dot(normal, v), 0.0), m.ior) / t1
-        radiance = albedo * light.irradiance(normal, m.ior) * (outgoing * scale / math.pi)
+        diffuse = light.irradiance(normal, m.ior) * (outgoing * scale / math.pi)
+    rest = 0.0
     for sun in light.suns:
-        radiance = radiance + shade(scene, hits, normal, DirectionalLight(sun.direction, sun.irradiance * scale), T)
+        d_sun, r_sun = shade(scene, hits, normal, DirectionalLight(sun.direction, sun.irradiance * scale), T, parts=True)
+        diffuse, rest = diffuse + d_sun, rest + r_sun
     if isinstance(m.ks, dr.ArrayBase) or m.ks:
         pixel = hits.pixel_id if hits.pixel_id is not None else dr.arange(T.UInt, dr.width(v))
-        radiance = radiance + light.glossy(normal, sp.n, v, m.ks, m.shininess, pixel, hits.sub_sample,
-                                           hits.samples_per_pixel, lobe=m.lobe, ior=m.ior) * scale
+        rest = rest + light.glossy(normal, sp.n, v, m.ks, m.shininess, pixel, hits.sub_sample,
+                                   hits.samples_per_pixel, lobe=m.lobe, ior=m.ior) * scale
     if isinstance(m.kr, dr.ArrayBase) or m.kr:
         mirror = reflect(hits.d, normal)
         seen = (dr.dot(sp.n, mirror) > 0) & (dr.dot(sp.n, v) > 0)     # the surface blocks what is below it
-        radiance = radiance + dr.select(seen, env.eval(mirror) * m.kr, 0.0)
-    return dr.select(hits.hit, radiance, env.eval(hits.d))
+        rest = rest + dr.select(seen, env.eval(mirror) * m.kr, 0.0)
+    background = env.eval(hits.d)
+    if parts:
+        return dr.select(hits.hit, T.Array3(diffuse), 0.0), dr.select(hits.hit, T.Array3(rest), background)
+    return dr.select(hits.hit, _albedo(m, sp.uv, T) * diffuse + rest, background)
 
 
 def pixel_average(x, hits):

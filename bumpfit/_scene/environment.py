@@ -92,6 +92,13 @@ class _Rotated:
     def _init_frame(self, to_world, scale):
         self.rotation = check_rotation(np.eye(3) if to_world is None else to_world)
         self.scale = check_scale(scale)
+        # the rotation's entries as kernel inputs, not literals: the views of a turntable plan
+        # then share their kernels instead of compiling one each (the first fit iteration's cost)
+        self._rotation_inputs = None
+        if not np.allclose(self.rotation, np.eye(3)):
+            import drjit as dr
+            self._rotation_inputs = [self.T.Float(float(x)) for x in self.rotation.ravel()]
+            dr.make_opaque(*self._rotation_inputs)
         self._lighting = {}         # lighting terms by options, in the map's own frame
         self._framed = {}           # the same, seen through this copy's rotation
 
@@ -102,10 +109,10 @@ class _Rotated:
 
     def to_local(self, w):
         """World directions (Dr.Jit Array3) into the map's frame (to_world^-1 = transpose)."""
-        if np.allclose(self.rotation, np.eye(3)):
+        if self._rotation_inputs is None:
             return w
-        r = self.rotation.tolist()
-        return self.T.Array3(*(r[0][i] * w.x + r[1][i] * w.y + r[2][i] * w.z for i in range(3)))
+        r = self._rotation_inputs             # row-major 3 x 3
+        return self.T.Array3(*(r[i] * w.x + r[3 + i] * w.y + r[6 + i] * w.z for i in range(3)))
 
     def with_frame(self, to_world=None, scale=None):
         """The same map with another rotation and/or scale (the lighting terms are recomputed)."""
@@ -145,7 +152,8 @@ def latlong_bilinear(data, shape, w, T, offset=0):
 class LatLongEnvironment(_Rotated):
     """An (H, W, 3) radiance map in lat-long form, with Mitsuba's ``to_world`` and ``scale``."""
 
-    DRJIT_STRUCT = {"data": object, "_lighting": dict, "_framed": dict}     # traversable for a frozen loss
+    DRJIT_STRUCT = {"data": object, "_lighting": dict, "_framed": dict,     # traversable for a frozen loss
+                    "_rotation_inputs": object}
 
     def __init__(self, data: np.ndarray, T=None, to_world=None, scale=1.0):
         from .._base.backend import array_namespace
@@ -191,7 +199,7 @@ class CubeMapEnvironment(_Rotated):
     """Six (R, R, 3) faces, +x -x +y -y +z -z (OpenGL convention), bilinear within a face, with
     a ``to_world`` rotation and a ``scale`` as for lat-long maps."""
 
-    DRJIT_STRUCT = {"data": object, "_lighting": dict, "_framed": dict}
+    DRJIT_STRUCT = {"data": object, "_lighting": dict, "_framed": dict, "_rotation_inputs": object}
 
     def __init__(self, faces: np.ndarray, T=None, to_world=None, scale=1.0):
         from .._base.backend import array_namespace

@@ -31,6 +31,9 @@ class Material:
     lobe: "phong" (the above) or "ggx": a microfacet lobe, ks F D G / (4 n . l n . v), the
     exact Fresnel from ior (1.5 without one), GGX roughness alpha = sqrt(2 / (e + 2)) from the
     shininess (same width), as Mitsuba's roughplastic has it.
+    falloff: None, or the knots of a separable diffuse falloff t(n . l) t(n . v) replacing the
+    coat's (brdf.falloff_curve): what a fit recovers when the diffuse term's darkening towards
+    grazing angles is not a smooth coat's (a rough coat's transmittance, a fruit's skin).
     """
     albedo: object = (0.8, 0.8, 0.8)
     ks: float = 0.0
@@ -38,6 +41,7 @@ class Material:
     kr: float = 0.0
     ior: object = None
     lobe: str = "phong"
+    falloff: object = None
 
     def __post_init__(self):
         import drjit as dr

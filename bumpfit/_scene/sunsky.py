@@ -34,6 +34,24 @@ def _eval(emitter, dirs):
     return np.array(emitter.eval(si), dtype=np.float64).T
 
 
+def sunsky_emitter(elevation_deg: float = 40.0, azimuth_deg: float = 60.0, turbidity: float = 3.0,
+                   ground_albedo: float = 0.3, to_world=None) -> dict:
+    """Mitsuba's own ``sunsky`` emitter as a scene-dict entry, in the frame of the lat-long map
+    bake_sunsky makes of it, turned by ``to_world`` (4 x 4, the map's own rotation): a renderer
+    can light a scene with the emitter itself (its sun disk sampled as Mitsuba does) while a
+    fit is told only the baked map."""
+    import mitsuba as mi
+    # sunsky's own frame is z up: rotate it so that z becomes y
+    frame = mi.ScalarTransform4f().rotate([1, 0, 0], -90.0)
+    s = sun_direction(elevation_deg, azimuth_deg)
+    if to_world is not None:
+        M = np.asarray(to_world, float)
+        frame = mi.ScalarTransform4f(M.tolist()) @ frame
+        s = M[:3, :3] @ s           # sunsky takes its sun's direction in world space
+    return {"type": "sunsky", "to_world": frame, "sun_direction": [float(c) for c in s],
+            "turbidity": float(turbidity), "albedo": float(ground_albedo)}
+
+
 def bake_sunsky(height: int = 128, width: int = 256, elevation_deg: float = 40.0, azimuth_deg: float = 60.0,
                 turbidity: float = 3.0, ground_albedo: float = 0.3, sun_scale: float = 1.0,
                 sky_scale: float = 1.0) -> np.ndarray:
@@ -45,9 +63,7 @@ def bake_sunsky(height: int = 128, width: int = 256, elevation_deg: float = 40.0
     if not (1 <= turbidity <= 10) or not (0 <= ground_albedo <= 1):
         raise BumpfitError("sunsky needs turbidity in [1, 10] and a ground albedo in [0, 1]")
     s = sun_direction(elevation_deg, azimuth_deg)
-    # sunsky's own frame is z up: rotate it so that z becomes y
-    common = {"type": "sunsky", "to_world": mi.ScalarTransform4f().rotate([1, 0, 0], -90.0),
-              "sun_direction": [float(c) for c in s], "turbidity": float(turbidity), "albedo": float(ground_albedo)}
+    common = sunsky_emitter(elevation_deg, azimuth_deg, turbidity, ground_albedo)
     sky_only = mi.load_dict(dict(common, sun_scale=0.0, sky_scale=float(sky_scale)))
     with_sun = mi.load_dict(dict(common, sun_scale=float(sun_scale), sky_scale=0.0))
     dirs = latlong_directions(height, width)
@@ -67,7 +83,7 @@ def bake_sunsky(height: int = 128, width: int = 256, elevation_deg: float = 40.0
         # deposit it bilinearly around its (u, v), as radiance over each texel's solid angle
         u = (math.atan2(s[0], -s[2]) / (2 * math.pi)) % 1.0
         v = math.acos(s[1]) / math.pi
-        x, y = u * width - 0.5, v * (height - 1)
+        x, y = u * width - 0.5, v * (height - 1)          # as the map is read: columns texel-centred, rows corner-aligned
         x0, y0 = math.floor(x), math.floor(y)
         omega = latlong_solid_angles(height, width)
         for dy, wy in ((0, 1 - (y - y0)), (1, y - y0)):

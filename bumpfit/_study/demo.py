@@ -1,9 +1,18 @@
 """The orange-texture recovery demo: bumpfit's main job, on embedded defaults.
 
-A procedural orange (seeded dimpled peel, orange albedo with a glossy lobe, the embedded
-environment as a faint reflection) is rendered under a light circling its stem axis; the peel's
-height map is recovered from flat; a report and the lecture's point (a baked "photo" texture
-against the bump map as the light moves) are written.
+What a user with a real orange would do, simulated end to end without an inverse crime:
+- the photographs: a procedural orange (seeded dimpled peel) rendered by Mitsuba, not by
+  bumpfit: its own ``roughplastic`` (GGX) BSDF over its built-in ``bumpmap``, the path
+  integrator for the environment (Mitsuba's ``sunsky``, baked at run time, or any probe) and
+  the direct integrator for a light on a rig around the lens, with Monte Carlo noise;
+- the plan: a turntable (the fruit turns, camera and lights stay, the room turns with them in
+  the fruit's frame), three camera rings, a few lights per view;
+- the fit: bumpfit's deterministic shader recovers the height map from flat, with the albedo,
+  the specular lobe, the coat's index, the diffuse falloff and the environment's brightness
+  unknown (started from grey and a default lobe);
+- what the user sees: report.png, orange.gif (the photographs beside the recovered orange
+  turning under the moving light, and the lecture's baked texture whose shading never moves),
+  metrics.json saying what rendered the photographs, what was known and what was recovered.
 """
 
 from __future__ import annotations
@@ -19,43 +28,105 @@ from .._base.errors import BumpfitError
 @dataclass
 class DemoConfig:
     texels: tuple = (128, 256)          # height map H x W
-    image: int = 256                    # square target images
+    image: int = 256                    # square photographs
     amplitude: float = 0.006            # peel depth, in sphere radii
-    iterations: int = 600
-    target_supersample: int = 2         # targets: 4 samples per pixel
-    fit_supersample: int = 2            # the fit renders the same 4 samples per pixel
-    elevation_deg: float = 25.0
-    frames: int = 12
+    albedo: tuple = (0.85, 0.38, 0.06)
+    alpha: float = 0.15                 # roughplastic's GGX roughness
+    coat_ior: float = 1.49
+    rings: tuple = (-25.0, 5.0, 35.0)   # camera elevations of the turntable plan
+    views: int = 4                      # azimuths per ring
+    lights: int = 3                     # lights of the rig per view
+    spp: int = 128                      # Mitsuba samples per pixel, per pass
+    sun_elevation: float = 40.0
+    sun_azimuth: float = 60.0
+    env_scale: float = 0.3              # the room's radiance against sunsky's outdoor level (README)
+    iterations: int = 400
+    material_warmup: int = 80
+    polish: int = 240                   # final L-BFGS iterations on the height
+    levels: int = 7
+    gif_size: int = 384
+    gif_frames: int = 8
+    gif_spp: int = 32
 
     @classmethod
     def quick(cls):
-        return cls(texels=(32, 64), image=64, iterations=300, target_supersample=2, fit_supersample=1, frames=4)
+        return cls(texels=(32, 64), image=64, rings=(5.0,), views=3, lights=2, spp=32, iterations=80,
+                   material_warmup=30, polish=0, levels=4, gif_size=384, gif_frames=4, gif_spp=8)
 
 
 def orange_scene(cfg: DemoConfig, seed: int, env, T):
+    """The true orange: its peel, Mitsuba's roughplastic over its bumpmap, the rig's light."""
     from .._scene.geometry import Sphere
     from .._scene.height import HeightField, orange_peel
-    from .._scene.scene import Camera, Material, Scene
+    from .._scene.scene import Camera, Material, MitsubaMaterial, PointLight, Scene
     peel = orange_peel(*cfg.texels, seed=seed)
     return Scene(surface=Sphere(), height=HeightField(peel, scale=cfg.amplitude, T=T),
-                 material=Material(albedo=(0.85, 0.38, 0.06), ks=0.25, shininess=50.0, kr=0.03),
+                 material=Material(albedo=cfg.albedo),
+                 lights=[PointLight(position=(2.5, 1.5, 3.0), intensity=(20.0, 20.0, 20.0))],
                  camera=Camera(origin=(0.0, 0.6, 4.0), fov=35.0, width=cfg.image, height=cfg.image),
-                 environment=env, name=f"orange-seed{seed}")
+                 environment=env, name=f"orange-seed{seed}",
+                 target_bsdf=MitsubaMaterial("roughplastic", alpha=cfg.alpha, int_ior=cfg.coat_ior))
 
 
-def demo_lights(k: int, elevation: float, offset: float = 0.0):
-    from .._scene.scene import rotating_light
-    angles = [offset + 360.0 * i / k for i in range(k)]
-    return angles, [rotating_light(a, elevation_deg=elevation, intensity=(20.0, 20.0, 20.0)) for a in angles]
+def demo_environment(cfg: DemoConfig, envmap, T):
+    """The room: (the map the fit is told, the emitter that lights the photographs or None for
+    the map itself, a description). A probe file lights both; by default Mitsuba's sunsky
+    (licence-free, a real sun) lights the photographs as Mitsuba's own emitter, sun disk and
+    all, and the fit is told its lat-long bake."""
+    from .._scene.environment import LatLongEnvironment, load_environment
+    if envmap:
+        return load_environment(envmap, T=T), None, f"{envmap}"
+    from .._scene.sunsky import bake_sunsky, sunsky_emitter
+    sky = bake_sunsky(128, 256, elevation_deg=cfg.sun_elevation, azimuth_deg=cfg.sun_azimuth)
+
+    def emitter(env):
+        scale = float(np.asarray(env.scale).ravel()[0])
+        return dict(sunsky_emitter(cfg.sun_elevation, cfg.sun_azimuth, to_world=env.to_world_matrix()),
+                    sun_scale=scale, sky_scale=scale)
+    return LatLongEnvironment(sky, T=T), emitter, (
+        f"Mitsuba's sunsky emitter (sun at {cfg.sun_elevation:g} deg elevation, {cfg.sun_azimuth:g} deg azimuth); "
+        f"the fit is told its 128 x 256 lat-long bake")
 
 
-def baked_photo(scene, light, T, supersample=2):
-    """The texture-mapping alternative: shading under one light baked into a colour texture,
-    then pasted on a smooth sphere. Returns a function angle -> image that ignores the angle,
-    which is the point: the baked highlights and pit shadows never move."""
+def _in_view(scene, shot):
+    """The scene as one shot of the plan sees it (camera, light, the room turned)."""
+    shot_scene = replace(scene, camera=shot.camera, lights=[shot.light])
+    env = scene.environment
+    if env is not None:
+        shot_scene = replace(shot_scene, environment=env.with_frame(to_world=shot.env_rotation @ env.rotation))
+    return shot_scene
+
+
+def photographs(scene, shots, spp, seed, progress, desc, emitter=None):
+    """Mitsuba renders of the true orange, one per shot, each with its own noise."""
+    from tqdm.auto import tqdm
+    from .._render.backends import render_scene
+    return [render_scene(_in_view(scene, shot), backend="mitsuba", normal_model="tangent", scheme="bilinear",
+                         spp=spp, seed=seed * 100003 + k, environment_emitter=emitter)
+            for k, shot in enumerate(tqdm(shots, desc=desc, unit="img", disable=not progress))]
+
+
+def fitted_material(base, values: dict):
+    """The recovered material as a Material the shader renders."""
+    return replace(base, albedo=tuple(float(a) for a in values["albedo"]), ks=values.get("ks", base.ks),
+                   shininess=values.get("shininess", base.shininess), ior=values.get("ior", base.ior),
+                   lobe="ggx", falloff=values.get("falloff"))
+
+
+def gif_shots(scene, cfg: DemoConfig):
+    """Frames of the animation: the fruit turning once on the turntable (camera at the scene's
+    elevation) while the rig's light circles the lens once."""
+    from .._scene.turntable import turntable
+    cam = replace(scene.camera, width=cfg.gif_size, height=cfg.gif_size)
+    shots = turntable(replace(scene, camera=cam), cfg.gif_frames, cfg.gif_frames)
+    return [shots[k * cfg.gif_frames + k] for k in range(cfg.gif_frames)]
+
+
+def baked_texture(scene, T):
+    """The texture-mapping alternative: the shading under the scene's light baked into a colour
+    texture over (u, v) once, seen from the scene's camera."""
+    from .._render.shader import Hits, shade, shade_normals, environment_term
     import drjit as dr
-    from .._render.shader import Hits, shade, shade_normals, environment_term, pixel_average, to_numpy, trace
-    from .._scene.height import HeightField
     H, W = scene.height.shape
     v, u = np.meshgrid((np.arange(H) + 0.5) / H, (np.arange(W) + 0.5) / W, indexing="ij")
     uv = T.Array2(T.Float(u.ravel()), T.Float(v.ravel()))
@@ -63,11 +134,19 @@ def baked_photo(scene, light, T, supersample=2):
     d = dr.normalize(sp.p - T.vec3(scene.camera.origin))
     hits = Hits(d=d, hit=dr.full(T.Bool, True, H * W), sp=sp, supersample=1, width=W, height=H)
     normal, _ = shade_normals(scene, hits, T, "tangent", "bicubic")
-    radiance = shade(scene, hits, normal, light, T)
+    radiance = shade(scene, hits, normal, scene.lights[0], T)
     env = environment_term(scene, hits, normal, T)
     if env is not None:
         radiance = radiance + env
-    texture = np.stack([np.array(c) for c in radiance], -1).reshape(H, W, 3)
+    return np.stack([np.array(c) for c in radiance], -1).reshape(H, W, 3)
+
+
+def render_baked(scene, texture, T, supersample=2):
+    """The baked texture pasted on the smooth sphere, seen from the scene's camera: its
+    highlights and pit shadows turn with the fruit and never follow the light."""
+    import drjit as dr
+    from .._render.shader import pixel_average, to_numpy, trace
+    from .._scene.height import HeightField
     chans = [HeightField(texture[..., c], T=T) for c in range(3)]
     view = trace(replace(scene, height=None), T, supersample)
     rgb = T.Array3(*(dr.select(view.hit, ch.eval(view.sp.uv, "bilinear")[0], 0.0) for ch in chans))
@@ -81,80 +160,100 @@ def run_demo(args):
     from .._base.backend import init
     from .._base.outdir import prepare_out_dir
     cfg = DemoConfig.quick() if args.quick else DemoConfig()
+    if args.views is not None:
+        cfg = replace(cfg, views=args.views)
+    if args.lights is not None:
+        cfg = replace(cfg, lights=args.lights)
     out = prepare_out_dir(args.out, args.force, resume=False)
     t0 = time.perf_counter()
     init(args.device, args.threads)
     from .._base.backend import array_namespace
-    from .._scene.environment import LatLongEnvironment, default_environment
     from .._fit.config import FitConfig
     from .._fit.driver import fit
     from .._fit.metrics import texel_normals
-    from .._scene.normals import angular_errors_deg
-    from .._base.files import read_exr, write_exr, write_json
-    from .._base.files import write_csv
-    from .report import fit_report
-    from .._render.shader import render, to_numpy
+    from .._fit.outputs import write_fit_outputs
+    from .._render.backends import render_scene
+    from .._scene.height import HeightField
+    from .._scene.turntable import turntable
+    from .._base.files import write_exr, write_json
     T = array_namespace()
-    if args.envmap:
-        env_img = read_exr(args.envmap)
-        if env_img.ndim != 3 or env_img.shape[2] < 3:
-            raise BumpfitError(f"{args.envmap}: the environment must be an RGB lat-long image")
-        env = LatLongEnvironment(env_img[..., :3], T=T)
-    else:
-        env = LatLongEnvironment(default_environment(), T=T)
-    scene = orange_scene(cfg, args.seed, env, T)
-    angles, lights = demo_lights(args.lights, cfg.elevation_deg)
     progress = not args.no_progress
+    env, emitter, env_what = demo_environment(cfg, args.envmap, T)
+    # the photographs' room is the map at the plan's brightness; the fit starts from the map's own
+    scene = orange_scene(cfg, args.seed, env.with_frame(scale=cfg.env_scale), T)
+    shots = turntable(scene, cfg.views, cfg.lights, list(cfg.rings))
+    print(f"bumpfit demo: an orange (seed {args.seed}) photographed by Mitsuba on a turntable, "
+          f"{len(cfg.rings)} rings x {cfg.views} views x {cfg.lights} lights = {len(shots)} images of "
+          f"{cfg.image}x{cfg.image} at {cfg.spp} spp; room: {env_what} -> {out}/")
 
-    print(f"bumpfit demo: an orange (seed {args.seed}), {args.lights} light positions, "
-          f"{cfg.image}x{cfg.image} images, {cfg.texels[0]}x{cfg.texels[1]} height map -> {out}/")
-    targets = [to_numpy(img, scene.camera) for img in
-               tqdm(render(scene, lights=lights, supersample=cfg.target_supersample, normal_model="tangent",
-                           scheme="bicubic", T=T), desc="targets", disable=not progress, unit="img")]
+    t_render = time.perf_counter()
+    targets = photographs(scene, shots, cfg.spp, args.seed, progress, "photographs", emitter)
+    render_seconds = time.perf_counter() - t_render
     truth = scene.height.numpy() * cfg.amplitude
     H, W = cfg.texels
-    fcfg = FitConfig(optimizer="adam", iterations=cfg.iterations, schedule=((H, W),), normal_model="tangent",
-                     scheme="bicubic", supersample=cfg.fit_supersample)
+    fcfg = FitConfig(iterations=cfg.iterations, schedule=((H, W),), normal_model="tangent", scheme="bilinear",
+                     levels=cfg.levels, fit_albedo="constant", fit_specular=True, lobe="ggx", fit_ior=True,
+                     fit_env_scale=True, fit_falloff=True, material_warmup=cfg.material_warmup,
+                     polish_iterations=cfg.polish, checkpoint_every=0,
+                     env=replace(FitConfig().env, glossy="prefiltered"))
+    # what the fit is told: geometry, cameras, light positions and the room's map; the
+    # material (a grey start) and the room's brightness are its unknowns
+    start = replace(scene, height=None, target_bsdf=None, material=replace(scene.material, albedo=(0.5, 0.5, 0.5)),
+                    environment=env)
     t_fit = time.perf_counter()
-    result = fit(replace(scene, height=None), lights, targets, cfg.amplitude, fcfg, truth=truth, T=T,
-                 progress=progress)
+    result = fit(start, [s.light for s in shots], targets, cfg.amplitude, fcfg, truth=truth, T=T, progress=progress,
+                 cameras=[s.camera for s in shots], env_rotations=[s.env_rotation @ env.rotation for s in shots])
     fit_seconds = time.perf_counter() - t_fit
+    normals = texel_normals(scene, result.height, "tangent", "bilinear", T)
 
-    n_fit = texel_normals(scene, result.height, "tangent", "bicubic", T)
-    n_true = texel_normals(scene, truth, "tangent", "bicubic", T)
-    nerr = angular_errors_deg(n_fit, n_true)
-    metrics = dict(result.metrics, seed=args.seed, lights=args.lights, demo_seconds=None)
+    # the animation: photographs, the recovered orange, the baked texture
+    t_fig = time.perf_counter()
+    frames = gif_shots(scene, cfg)
+    photos = photographs(scene, frames, cfg.gif_spp, args.seed + 1, progress, "animation", emitter)
+    recovered = replace(start, height=HeightField(result.height / cfg.amplitude, scale=cfg.amplitude, T=T),
+                        material=fitted_material(start.material, result.material),
+                        environment=env.with_frame(scale=result.material.get("env_scale", 1.0)))
+    fits = [render_scene(_in_view(recovered, s), backend="shader", spp=4) for s in
+            tqdm(frames, desc="recovered", unit="img", disable=not progress)]
+    baked_scene = _in_view(recovered, frames[0])
+    texture = baked_texture(baked_scene, T)
+    baked = [render_baked(_in_view(replace(recovered, lights=[frames[0].light]), s), texture, T) for s in frames]
+    from .demo_figures import turning_orange
+    written_gif = turning_orange(out, photos, fits, baked, [s.azimuth_deg for s in frames])
 
-    # the lecture's point: baked photo versus bump map as the light moves
-    photo = baked_photo(scene, lights[0], T)
-    frame_angles = [360.0 * i / cfg.frames for i in range(cfg.frames)]
-    from .._scene.scene import rotating_light
-    from .._scene.height import HeightField
-    fitted_scene = replace(scene, height=HeightField(result.height / cfg.amplitude, scale=cfg.amplitude, T=T))
-    frames = []
-    for a in tqdm(frame_angles, desc="frames", disable=not progress, unit="frame"):
-        light = rotating_light(a, elevation_deg=cfg.elevation_deg, intensity=(20.0, 20.0, 20.0))
-        bump = to_numpy(render(fitted_scene, lights=[light], supersample=2, scheme="bicubic", T=T)[0], scene.camera)
-        frames.append((a, bump))
-    from .demo_figures import photo_vs_bump
-    written = photo_vs_bump(out, photo, frames, angles[0])
-
+    true_material = scene.target_bsdf.describe(cfg.albedo)
+    recovered_material = {k: (np.asarray(v).tolist() if not isinstance(v, float) else v)
+                          for k, v in result.material.items()}
+    result.metrics.update(
+        seed=args.seed, targets_renderer={
+            "renderer": "Mitsuba 3 (" + __import__("mitsuba").__version__ + ")",
+            "integrators": "path (environment pass, max_depth 2) + direct (light pass)", "spp": cfg.spp,
+            "bsdf": "roughplastic (GGX) over Mitsuba's built-in bumpmap", "environment": env_what},
+        true_material=true_material, recovered_material=recovered_material,
+        known=["sphere geometry", "cameras", "light positions and intensities (up to the unknown reflectances)",
+               "the room's map (not its brightness)"],
+        recovered=["height map", "albedo (constant RGB)", "GGX lobe (ks, alpha)", "coat index (its Fresnel)",
+                   "diffuse falloff t(n.l) t(n.v)", "environment brightness"],
+        images=len(shots), plan=f"{len(cfg.rings)} rings {list(cfg.rings)} x {cfg.views} views x {cfg.lights} lights",
+        render_seconds=render_seconds, fit_seconds=fit_seconds)
+    caption = (f"photographs: Mitsuba roughplastic alpha {cfg.alpha:g}, coat {cfg.coat_ior:g}, albedo "
+               f"{tuple(round(a, 2) for a in cfg.albedo)}; recovered: GGX alpha "
+               f"{result.metrics.get('fitted_ggx_alpha', float('nan')):.3f}, coat "
+               f"{result.material.get('ior', float('nan')):.2f}, ks {result.material.get('ks', float('nan')):.2f}, "
+               f"albedo {tuple(round(float(a), 2) for a in result.material['albedo'])}")
+    written = write_fit_outputs(out, result, normals, targets=targets, true_height=truth, wrap_u=True,
+                                caption=caption, renders=False)
     write_exr(out / "height_true.exr", truth.astype(np.float32))
-    write_exr(out / "height_fit.exr", result.height.astype(np.float32))
-    write_exr(out / "normals_fit.exr", n_fit.astype(np.float32))
-    write_csv(out / "log.csv", result.log)
-    metrics["demo_seconds"] = time.perf_counter() - t0
-    metrics["fit_seconds"] = fit_seconds
-    fit_report(out / "report.png", targets, result.renders, angles, truth, result.height, result.observed, nerr,
-               result.log, {k: metrics[k] for k in ("height_rel_rmse", "normal_mae_deg", "observed_fraction",
-                                                   "final_loss", "iterations", "fit_seconds", "optimizer")},
-               f"bumpfit demo: recovering an orange's peel (seed {args.seed}) from {args.lights} images "
-               f"under a light circling the stem axis")
-    write_json(out / "metrics.json", metrics)
-    written = ["report.png"] + written + ["height_true.exr", "height_fit.exr", "normals_fit.exr", "metrics.json",
-                                          "log.csv"]
-    print(f"\nrecovered the peel in {fit_seconds:.1f} s ({metrics['demo_seconds']:.1f} s in all):")
+    result.metrics["figure_seconds"] = time.perf_counter() - t_fig
+    result.metrics["demo_seconds"] = time.perf_counter() - t0
+    write_json(out / "metrics.json", result.metrics)
+    m = result.metrics
+    print(f"\nrecovered the peel in {fit_seconds:.1f} s (photographs {render_seconds:.1f} s, "
+          f"{m['demo_seconds']:.1f} s in all):")
     for k, label in (("height_rel_rmse", "height RMSE / true spread"), ("normal_mae_deg", "mean normal error (deg)"),
                      ("observed_fraction", "observed texels")):
-        print(f"  {label:28s} {metrics[k]:.4g}")
-    print(f"wrote to {out}/: " + ", ".join(written))
+        print(f"  {label:28s} {m[k]:.4g}")
+    print("  " + caption)
+    print(f"wrote to {out}/: " + ", ".join(written + written_gif + ["height_true.exr"]))
+    if not np.isfinite(m["height_rel_rmse"]):
+        raise BumpfitError("the fit produced a non-finite height error")

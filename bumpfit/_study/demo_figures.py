@@ -1,4 +1,4 @@
-"""The demo's photo-versus-bump comparison: an animated GIF and a contact sheet."""
+"""The demo's animation: photographs, the recovered orange and the baked texture, turning."""
 
 from __future__ import annotations
 
@@ -7,34 +7,33 @@ import numpy as np
 from .._base.files import atomic_path, tonemap
 
 
-def _panel(plt, photo, bump, angle, bake_angle, exposure):
-    fig, axes = plt.subplots(1, 2, figsize=(7.2, 3.9), constrained_layout=True)
-    axes[0].imshow(tonemap(photo, exposure))
-    axes[0].set_title(f"texture-mapped photo\n(shading baked at {bake_angle:.0f} deg)", fontsize=10)
-    axes[1].imshow(tonemap(bump, exposure))
-    axes[1].set_title(f"bump map (recovered height)\nlight at {angle:.0f} deg", fontsize=10)
-    for ax in axes:
-        ax.axis("off")
-    fig.suptitle("The light moves; only the bump map's shading follows it", fontsize=11)
-    return fig
-
-
-def photo_vs_bump(out, photo, frames, bake_angle):
+def turning_orange(out, photos, fits, baked, azimuths):
+    """orange.gif: per frame, the path-traced photograph, the recovered orange (bumpfit's
+    shader, recovered height and material) and the baked texture, the fruit turning and the
+    light circling; orange.png: the first frame, for README. One exposure for all frames."""
     import imageio.v3 as iio
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    peak = max(float(np.percentile(photo, 99.5)), 1e-6)
-    exposure = 0.9 / peak
+    peak = max(float(np.percentile(np.stack(photos), 99.7)), 1e-6)
+    exposure = 0.95 / peak
+    titles = ("photograph (Mitsuba, path traced)", "recovered (bumpfit shader)",
+              "baked texture (shading frozen)")
+    size = photos[0].shape[0]
     images = []
-    for angle, bump in frames:
-        fig = _panel(plt, photo, bump, angle, bake_angle, exposure)
+    for az, row in zip(azimuths, zip(photos, fits, baked)):
+        fig, axes = plt.subplots(1, 3, figsize=(3 * size / 100 + 0.3, size / 100 + 0.55), dpi=100)
+        fig.subplots_adjust(left=0.005, right=0.995, bottom=0.005, top=0.9, wspace=0.02)
+        for ax, img, title in zip(axes, row, titles):
+            ax.imshow(tonemap(img, exposure), interpolation="nearest")
+            ax.set_title(title, fontsize=10)
+            ax.axis("off")
+        fig.suptitle(f"the fruit turned {az:.0f} deg, the light circling the lens", fontsize=10, y=0.995)
         fig.canvas.draw()
         images.append(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy())
         plt.close(fig)
     with atomic_path(out / "orange.gif", suffix=".gif") as tmp:
-        iio.imwrite(tmp, np.stack(images), extension=".gif", duration=600, loop=0)
-    picks = images[:: max(1, len(images) // 4)][:4]
-    with atomic_path(out / "photo_vs_bump.png", suffix=".png") as tmp:
-        iio.imwrite(tmp, np.concatenate(picks, axis=0), extension=".png")
-    return ["orange.gif", "photo_vs_bump.png"]
+        iio.imwrite(tmp, np.stack(images), extension=".gif", duration=500, loop=0)
+    with atomic_path(out / "orange.png", suffix=".png") as tmp:
+        iio.imwrite(tmp, images[0], extension=".png")
+    return ["orange.gif", "orange.png"]
