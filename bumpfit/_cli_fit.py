@@ -38,6 +38,12 @@ def add_fit_options(p, positive_int, finite_float, iterations):
                    help="recover a dielectric coat's refractive index jointly (the diffuse term through the coat)")
     p.add_argument("--fit-env-scale", action="store_true",
                    help="recover the environment's brightness relative to the lights jointly")
+    p.add_argument("--fit-falloff", action="store_true",
+                   help="recover the diffuse term's falloff towards grazing angles, t(n.l) t(n.v) on 9 knots "
+                        "(default for targets that do not state their material)")
+    p.add_argument("--polish", type=int, default=None, metavar="N",
+                   help="Adam: the last N iterations as L-BFGS on the height, the material held (default: 60%% "
+                        "of the iterations for targets that do not state their material, else 0)")
     p.add_argument("--levels", type=positive_int, default=d.levels,
                    help=f"pyramid levels of the height parametrisation; 1 = plain texels (default {d.levels})")
     p.add_argument("--spp", type=positive_int, default=d.spp, help="Mitsuba backend samples per pixel")
@@ -77,6 +83,9 @@ def config_from_args(args, height_shape, normal_model, scheme, material_known=Tr
                      fit_albedo=args.fit_albedo if (args.fit_albedo != "none" or not unknown) else "constant",
                      fit_specular=args.fit_specular or unknown, fit_ior=args.fit_ior or unknown,
                      fit_env_scale=args.fit_env_scale or (unknown and environment),
+                     fit_falloff=args.fit_falloff or unknown,
+                     polish_iterations=(args.polish if args.polish is not None else
+                                        (3 * args.iterations // 5 if unknown and args.optimizer == "adam" else 0)),
                      env=replace(FitConfig().env, glossy=args.env_glossy, glossy_samples=args.env_samples)).validate()
 
 
@@ -122,7 +131,8 @@ def cmd_fit(args):
     cfg = config_from_args(args, targets.height_shape, targets.normal_model, targets.scheme, material_known=known,
                            environment=targets.scene.environment is not None)
     if not known:
-        what = ["albedo" if cfg.fit_albedo == "constant" else "albedo per texel", "specular lobe", "coat index"]
+        what = ["albedo" if cfg.fit_albedo == "constant" else "albedo per texel", "specular lobe", "coat index",
+                "diffuse falloff"]
         print("the targets do not state their material: recovering " + ", ".join(
             what + (["environment scale"] if cfg.fit_env_scale else [])) + " with the height")
     result, written = run_fit(targets, cfg, out, args.resume, progress=not args.no_progress)

@@ -45,6 +45,22 @@ def test_fit_cli_writes_every_output(targets, tmp_path, capsys):
     assert (out / "metrics.json").read_bytes() == before
 
 
+def test_fit_polish_runs_lbfgs_after_adam(targets, tmp_path):
+    """--polish N: the last N of the iterations are L-BFGS steps on the height; every one is
+    logged and the loss keeps falling past the switch."""
+    out = tmp_path / "fit"
+    assert main(["fit", "--targets", str(targets), "--out", str(out), "--iterations", "30", "--polish", "12",
+                 "--schedule", "32x64", "--no-progress"]) == 0
+    import csv
+    with (out / "log.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    loss = np.array([float(r["loss"]) for r in rows])
+    assert len(rows) == 30 and np.all(np.isfinite(loss))
+    assert loss[-1] < loss[17]            # the polish improved on Adam's last step
+    assert main(["fit", "--targets", str(targets), "--out", str(tmp_path / "bad"), "--iterations", "10",
+                 "--polish", "10"]) == 2
+
+
 def test_fit_scene_override(targets, tmp_path):
     out = tmp_path / "fit"
     assert main(["fit", "--targets", str(targets), "--out", str(out), "--iterations", "5",

@@ -12,7 +12,7 @@ jnp = jax.numpy
 from bumpfit._scene.geometry import Sphere
 from bumpfit._scene.height import HeightField
 from bumpfit._scene.normals import perturbed_normal
-from bumpfit._render.shader import brdf_cos
+from bumpfit._render.brdf import brdf_cos
 
 
 def jax_frame(u, v, R):

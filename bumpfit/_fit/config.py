@@ -73,6 +73,10 @@ class FitConfig:
             raise BumpfitError(f"--lobe must be {' or '.join(LOBES)}, got {self.lobe!r}")
         if not 0.0 <= self.min_view_cos < 1.0:
             raise BumpfitError(f"--min-view-cos must lie in [0, 1), got {self.min_view_cos}")
+        if not 0 <= self.polish_iterations <= max(self.iterations - 1, 0):
+            raise BumpfitError(f"--polish must lie in [0, iterations), got {self.polish_iterations}")
+        if self.polish_iterations and self.optimizer != "adam":
+            raise BumpfitError("--polish follows Adam: use it with --optimizer adam")
         if self.levels < 1:
             raise BumpfitError("levels must be at least 1")
         if not self.schedule or any(min(s) < 1 for s in self.schedule):

@@ -119,7 +119,7 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
             grads = partial_context(gradient_function(objective, freeze=problem.freezable), (problem, param, mparam))
             if cfg.optimizer == "adam":
                 warmup = min(cfg.material_warmup, stage_iters[s] // 2) if (s == 0 and mparam.size) else 0
-                polish = cfg.polish_iterations if s + 1 == len(cfg.schedule) else 0
+                polish = min(cfg.polish_iterations, stage_iters[s] - 1) if s + 1 == len(cfg.schedule) else 0
                 adam_iters = stage_iters[s] - polish
                 if start_it < adam_iters:
                     variables = _run_adam(grads, param, cfg, variables, start_it, adam_iters,

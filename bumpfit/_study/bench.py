@@ -105,7 +105,7 @@ def environment_term_costs(T, n):
     """ns per point of each environment term (median, compile excluded): the sun as a light, the
     sky's diffuse irradiance at three spherical-harmonic orders, the glossy models, the mirror."""
     from .._render.env_lighting import EnvLightingOptions, lighting_of
-    from .._render.shader import brdf_cos
+    from .._render.brdf import brdf_cos
     from .._scene.environment import LatLongEnvironment, default_environment
     from .validate import _time
     rng = np.random.default_rng(5)
