@@ -48,7 +48,7 @@ def add_fit_options(p, positive_int, finite_float, iterations):
                    help=f"pyramid levels of the height parametrisation; 1 = plain texels (default {d.levels})")
     p.add_argument("--spp", type=positive_int, default=d.spp, help="Mitsuba backend samples per pixel")
     p.add_argument("--material-warmup", type=int, default=d.material_warmup, metavar="N",
-                   help="with material unknowns: the first N iterations (at most half of them) move "
+                   help="with material unknowns: the first N iterations (at most half of Adam's) move "
                         f"only the material (default {d.material_warmup})")
     p.add_argument("--lobe", choices=LOBES, default=None,
                    help="the specular lobe fitted with --fit-specular or an unknown material (default: ggx for "

@@ -118,9 +118,10 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                 return problem.loss(param.compose(v["x"]), shape, material, env_scale)
             grads = partial_context(gradient_function(objective, freeze=problem.freezable), (problem, param, mparam))
             if cfg.optimizer == "adam":
-                warmup = min(cfg.material_warmup, stage_iters[s] // 2) if (s == 0 and mparam.size) else 0
                 polish = min(cfg.polish_iterations, stage_iters[s] - 1) if s + 1 == len(cfg.schedule) else 0
                 adam_iters = stage_iters[s] - polish
+                # the material alone for at most half of Adam's share: the height moves with it after
+                warmup = min(cfg.material_warmup, adam_iters // 2) if (s == 0 and mparam.size) else 0
                 if start_it < adam_iters:
                     variables = _run_adam(grads, param, cfg, variables, start_it, adam_iters,
                                           state["adam"] if resuming else None, record, save, T, warmup=warmup)
