@@ -221,12 +221,13 @@ def run_demo(args):
     from .demo_figures import turning_orange
     written_gif = turning_orange(out, photos, fits, baked, [s.azimuth_deg for s in frames])
 
+    import mitsuba as mi
     true_material = scene.target_bsdf.describe(cfg.albedo)
     recovered_material = {k: (np.asarray(v).tolist() if not isinstance(v, float) else v)
                           for k, v in result.material.items()}
     result.metrics.update(
         seed=args.seed, targets_renderer={
-            "renderer": "Mitsuba 3 (" + __import__("mitsuba").__version__ + ")",
+            "renderer": f"Mitsuba {mi.__version__}",
             "integrators": "path (environment pass, max_depth 2) + direct (light pass)", "spp": cfg.spp,
             "bsdf": "roughplastic (GGX) over Mitsuba's built-in bumpmap", "environment": env_what},
         true_material=true_material, recovered_material=recovered_material,
@@ -255,5 +256,5 @@ def run_demo(args):
         print(f"  {label:28s} {m[k]:.4g}")
     print("  " + caption)
     print(f"wrote to {out}/: " + ", ".join(written + written_gif + ["height_true.exr"]))
-    if not np.isfinite(m["height_rel_rmse"]):
-        raise BumpfitError("the fit produced a non-finite height error")
+    if m.get("height_rel_rmse") is None or not np.isfinite(m["height_rel_rmse"]):
+        raise BumpfitError("the fit observed no texel or produced a non-finite height error")
