@@ -38,6 +38,9 @@ def add_fit_options(p, positive_int, finite_float, iterations):
                    help="recover a dielectric coat's refractive index jointly (the diffuse term through the coat)")
     p.add_argument("--fit-env-scale", action="store_true",
                    help="recover the environment's brightness relative to the lights jointly")
+    p.add_argument("--noise-weight", type=float, default=d.noise_weight, metavar="K",
+                   help="weigh each residual by 1 / (1 + K Y / Y_mean), Y the target pixel's brightness: noise "
+                        "that grows with brightness (shot noise, a path tracer's) (default 0: uniform)")
     p.add_argument("--fit-falloff", action="store_true",
                    help="recover the diffuse term's falloff towards grazing angles, t(n.l) t(n.v) on 9 knots "
                         "(default for targets that do not state their material)")
@@ -83,7 +86,7 @@ def config_from_args(args, height_shape, normal_model, scheme, material_known=Tr
                      fit_albedo=args.fit_albedo if (args.fit_albedo != "none" or not unknown) else "constant",
                      fit_specular=args.fit_specular or unknown, fit_ior=args.fit_ior or unknown,
                      fit_env_scale=args.fit_env_scale or (unknown and environment),
-                     fit_falloff=args.fit_falloff or unknown,
+                     fit_falloff=args.fit_falloff or unknown, noise_weight=args.noise_weight,
                      polish_iterations=(args.polish if args.polish is not None else
                                         (3 * args.iterations // 5 if unknown and args.optimizer == "adam" else 0)),
                      env=replace(FitConfig().env, glossy=args.env_glossy, glossy_samples=args.env_samples)).validate()

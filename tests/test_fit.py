@@ -164,3 +164,23 @@ def test_joint_fitting_needs_adam():
         FitConfig(optimizer="lbfgs", fit_specular=True).validate()
     # a constant albedo is solved in closed form inside the objective, so any optimiser takes it
     FitConfig(optimizer="lbfgs", fit_albedo="constant").validate()
+
+
+def test_noise_weight_weighs_bright_pixels_down(T):
+    """noise_weight K: each lane's residual is weighed by 1 / (1 + K Y / Y_mean); K = 0 is the
+    plain loss, and any K leaves the exact model's data term at zero."""
+    scene, lights, targets, truth = tiny_problem(T, texels=(8, 16), image=24, lights=3, ks=0.3)
+    problem = ShaderProblem(scene, lights, targets, 0.01, FitConfig(schedule=((8, 16),), noise_weight=2.0), T)
+    view = problem.views[0]
+    y = targets[0].reshape(-1, 3)[view.samples.pixels].mean(1)
+    ref = np.mean(np.concatenate([t.reshape(-1, 3)[view.samples.pixels].mean(1) for t in targets]))
+    assert ref > 0 and np.allclose(np.array(view.weights[0]), 1.0 / (1.0 + 2.0 * y / ref), rtol=1e-5)
+    plain = ShaderProblem(scene, lights, targets, 0.01, FitConfig(schedule=((8, 16),)), T)
+    assert plain.views[0].weights is None
+    flat = np.zeros(8 * 16)
+    weighted, unweighted = problem.value_and_grad(flat, (8, 16))[0], plain.value_and_grad(flat, (8, 16))[0]
+    assert 0 < weighted < unweighted                   # every weight is below 1
+    # at the truth the data term vanishes under any weights: only the (unweighted) prior is left
+    exact = (truth / 0.01).ravel()
+    assert problem.value_and_grad(exact, (8, 16))[0] == pytest.approx(plain.value_and_grad(exact, (8, 16))[0],
+                                                                        rel=1e-3)

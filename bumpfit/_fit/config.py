@@ -6,6 +6,8 @@ import hashlib
 import json
 from dataclasses import asdict, dataclass, field
 
+import numpy as np
+
 from .._base.errors import BumpfitError
 from .._render.env_lighting import EnvLightingOptions
 from .._scene.scene import LOBES
@@ -37,6 +39,7 @@ class FitConfig:
     smoothness: float = 1e-6
     loss: str = "l2"
     shared_weight: float = 0.1            # weight of the residual the images of a view share (see ShaderProblem.residuals)
+    noise_weight: float = 0.0             # > 0: residuals weighed by 1 / (1 + noise_weight Y / Y_mean) (ShaderProblem)
     huber_delta: float = 0.01
     lobe: str = "phong"                   # the specular lobe fitted when the material is unknown: phong or ggx
     polar_cap_deg: float = 20.0          # lat-long texels this close to a pole are scored apart (metrics)
@@ -77,6 +80,8 @@ class FitConfig:
             raise BumpfitError(f"--polish must lie in [0, iterations), got {self.polish_iterations}")
         if self.polish_iterations and self.optimizer != "adam":
             raise BumpfitError("--polish follows Adam: use it with --optimizer adam")
+        if not (self.noise_weight >= 0 and np.isfinite(self.noise_weight)):
+            raise BumpfitError(f"noise_weight must be >= 0, got {self.noise_weight}")
         if self.levels < 1:
             raise BumpfitError("levels must be at least 1")
         if not self.schedule or any(min(s) < 1 for s in self.schedule):

@@ -133,6 +133,7 @@ class View:
     lights: list                # the lights of those images, host values
     device_lights: list
     targets: list               # per image, Array3 over the lanes
+    weights: list = None        # per image, Float over the lanes (cfg.noise_weight), or None
 
 
 def _view_key(camera, rotation):
@@ -175,12 +176,23 @@ class ShaderProblem(Objective):
             tg = [T.Array3(*(T.Float(np.ascontiguousarray(targets[k].reshape(-1, 3)[idx, c])) for c in range(3)))
                   for k in images]
             dr.make_opaque(tg)
+            weights = None
+            if cfg.noise_weight > 0:
+                # noise grows with brightness (a photograph's shot noise, a path tracer's variance):
+                # each residual weighed by 1 / (1 + K Y / Y_mean), Y the target's brightness (the
+                # mean: a median can be 0 where the light leaves half the lanes dark)
+                lum = [targets[k].reshape(-1, 3)[idx].mean(1) for k in images]
+                ref = max(float(np.mean(np.concatenate(lum))), 1e-12) if idx.size else 1.0
+                weights = [T.Float((1.0 / (np.maximum(y, 0.0) / ref + 1.0 / cfg.noise_weight)
+                                    / cfg.noise_weight).astype(np.float32)) for y in lum]
+                dr.make_opaque(weights)
             vlights = [lights[k] for k in images]
             if vscene.environment is not None:       # computed now: a frozen loss may only read what exists
                 lighting_of(vscene.environment, cfg.env)
             del hits
             self.views.append(View(scene=vscene, samples=samples, images=images, lights=vlights,
-                                   device_lights=[device_light(light, T) for light in vlights], targets=tg))
+                                   device_lights=[device_light(light, T) for light in vlights], targets=tg,
+                                   weights=weights))
         # normalised as before compaction: per whole pixel (surface or background), image and channel
         self.n_values = max(sum(float(v.samples.whole_pixels) * len(v.images) for v in self.views), 1.0) * 3
 
@@ -268,10 +280,11 @@ class ShaderProblem(Objective):
                 continue
             S, R = self.pixel_radiance(view, self._with(view, values, shape, material, env_scale), split=True)
             split.append((S, R))
-            for s_k, r_k, t_k in zip(S, R, view.targets):
+            for k, (s_k, r_k, t_k) in enumerate(zip(S, R, view.targets)):
+                w_k = view.weights[k] if view.weights is not None else 1.0
                 for c in range(3):
-                    num[c] = num[c] + dr.sum((t_k[c] - r_k[c]) * s_k[c])
-                    den[c] = den[c] + dr.sum(s_k[c] * s_k[c])
+                    num[c] = num[c] + dr.sum(w_k * (t_k[c] - r_k[c]) * s_k[c])
+                    den[c] = den[c] + dr.sum(w_k * s_k[c] * s_k[c])
         T = self.T
         albedo = T.Array3(*(dr.fmax(n_ / dr.maximum(d_, 1e-30), 1e-4) for n_, d_ in zip(num, den)))
         return albedo, split
@@ -309,9 +322,11 @@ class ShaderProblem(Objective):
                 images = [albedo * s_k + r_k for s_k, r_k in zip(S, R)]
             else:
                 images = self.pixel_radiance(view, self._with(view, values, shape, material, env_scale))
-            for r in self.residuals(images, view.targets):
+            for k, r in enumerate(self.residuals(images, view.targets)):
+                term = 0.0
                 for c in range(3):
-                    per_lane = per_lane + _residual_loss(r[c], cfg.loss, cfg.huber_delta)
+                    term = term + _residual_loss(r[c], cfg.loss, cfg.huber_delta)
+                per_lane = per_lane + (term * view.weights[k] if view.weights is not None else term)
             data = data + dr.sum(per_lane)
         if isinstance(data, float):        # no lane at all: still a Dr.Jit value of the unknowns
             data = 0.0 * dr.mean(values)
