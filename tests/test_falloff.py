@@ -66,7 +66,8 @@ def test_knot_gradients_match_finite_differences(T64, env):
         e = np.zeros(FALLOFF_KNOTS)
         e[i] = 1.0
         fd = central_difference(f, base, e, fd_step(1.0))
-        assert abs(grad[i] - fd) < 1e-6 * max(abs(fd), 1e-3), (i, grad[i], fd)
+        # FD's rounding is ~u |f| / eps: relative to the largest knot's gradient, not a small one's
+        assert abs(grad[i] - fd) < 1e-6 * max(abs(fd), np.abs(grad).max()), (i, grad[i], fd)
 
 
 @pytest.mark.parametrize("falloff", [None, list(np.linspace(0.3, 1.0, FALLOFF_KNOTS))])

@@ -195,23 +195,30 @@ COAT_IORS = np.linspace(1.0, 3.0, 41)
 _COAT = {}
 
 
+def kernel_band_ratios(kernel, order: int, nodes: int = 512, zero_band: float = 1.0) -> np.ndarray:
+    """(order + 1,): the Funk-Hecke factors B_l = 2 pi int_0^1 kernel(mu) P_l(mu) dmu of a
+    zonal kernel over those of the clamped cosine, A_l (Gauss-Legendre on [0, 1]); bands where
+    A_l = 0 get ``zero_band``."""
+    x, w = np.polynomial.legendre.leggauss(nodes)
+    mu, w = 0.5 * (x + 1), 0.5 * w
+    P = [np.ones_like(mu), mu]
+    for l in range(2, order + 1):
+        P.append(((2 * l - 1) * mu * P[-1] - (l - 1) * P[-2]) / l)
+    P = np.stack(P[:order + 1])
+    A = np.array([clamped_cosine_band(l) for l in range(order + 1)])
+    B = 2 * np.pi * (P * (w * kernel(mu))).sum(1)
+    return np.where(A != 0, B / np.where(A != 0, A, 1.0), zero_band)
+
+
 def coat_band_table(order: int) -> np.ndarray:
     """(len(COAT_IORS), order + 1): B_l(ior) / A_l, the Funk-Hecke factors of the coated
     diffuse kernel mu t(mu) / t(1) over those of the clamped cosine (bands where A_l = 0 get 1)."""
     if order not in _COAT:
         from .brdf import transmittance
-        x, w = np.polynomial.legendre.leggauss(256)
-        mu, w = 0.5 * (x + 1), 0.5 * w
-        P = [np.ones_like(mu), mu]
-        for l in range(2, order + 1):
-            P.append(((2 * l - 1) * mu * P[-1] - (l - 1) * P[-2]) / l)
-        P = np.stack(P[:order + 1])
-        A = np.array([clamped_cosine_band(l) for l in range(order + 1)])
         rows = []
         for n in COAT_IORS:
             t1 = 1.0 - ((n - 1) / (n + 1)) ** 2
-            B = 2 * np.pi * (P * (w * mu * transmittance(mu, n) / t1)).sum(1)
-            rows.append(np.where(A != 0, B / np.where(A != 0, A, 1.0), 1.0))
+            rows.append(kernel_band_ratios(lambda mu: mu * transmittance(mu, n) / t1, order, nodes=256))
         _COAT[order] = np.stack(rows)
     return _COAT[order]
 
@@ -242,19 +249,8 @@ def falloff_band_table(order: int) -> np.ndarray:
     recovered falloff's kernel mu t(mu) are these rows weighted by the knots, linear in them."""
     if order not in _FALLOFF:
         from .brdf import FALLOFF_KNOTS
-        x, w = np.polynomial.legendre.leggauss(512)
-        mu, w = 0.5 * (x + 1), 0.5 * w
-        P = [np.ones_like(mu), mu]
-        for l in range(2, order + 1):
-            P.append(((2 * l - 1) * mu * P[-1] - (l - 1) * P[-2]) / l)
-        P = np.stack(P[:order + 1])
-        A = np.array([clamped_cosine_band(l) for l in range(order + 1)])
-        s = np.sqrt(mu) * (FALLOFF_KNOTS - 1)
-        rows = []
-        for k in range(FALLOFF_KNOTS):
-            B = 2 * np.pi * (P * (w * mu * np.maximum(1.0 - np.abs(s - k), 0.0))).sum(1)
-            rows.append(np.where(A != 0, B / np.where(A != 0, A, 1.0), 0.0))
-        _FALLOFF[order] = np.stack(rows)
+        hat = lambda k: (lambda mu: mu * np.maximum(1.0 - np.abs(np.sqrt(mu) * (FALLOFF_KNOTS - 1) - k), 0.0))
+        _FALLOFF[order] = np.stack([kernel_band_ratios(hat(k), order, zero_band=0.0) for k in range(FALLOFF_KNOTS)])
     return _FALLOFF[order]
 
 
