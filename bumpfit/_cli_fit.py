@@ -41,6 +41,9 @@ def add_fit_options(p, positive_int, finite_float, iterations):
     p.add_argument("--noise-weight", type=float, default=d.noise_weight, metavar="K",
                    help="weigh each residual by 1 / (1 + K Y / Y_mean), Y the target pixel's brightness: noise "
                         "that grows with brightness (shot noise, a path tracer's) (default 0: uniform)")
+    p.add_argument("--env-blur", default=None, metavar="D1,D2,...",
+                   help="a continuation: per stage of --schedule, blur the environment by D degrees (0: sharp), "
+                        "e.g. --schedule 128x256,128x256,128x256 --env-blur 8,2,0")
     p.add_argument("--fit-falloff", action="store_true",
                    help="recover the diffuse term's falloff towards grazing angles, t(n.l) t(n.v) on 9 knots "
                         "(default for targets that do not state their material)")
@@ -70,6 +73,16 @@ def add_fit_options(p, positive_int, finite_float, iterations):
                    help=f"iterations between checkpoints (default {d.checkpoint_every})")
 
 
+def parse_blur(text):
+    """'8,2,0' -> (8.0, 2.0, 0.0); None -> ()."""
+    if not text:
+        return ()
+    try:
+        return tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise BumpfitError(f"--env-blur takes degrees per stage, e.g. 8,2,0; got {text!r}") from None
+
+
 def config_from_args(args, height_shape, normal_model, scheme, material_known=True, environment=False):
     """The FitConfig of the fit command. Targets that do not state their material (a photograph,
     or Mitsuba's own BSDFs) have it recovered: one albedo (per texel with --fit-albedo texel),
@@ -87,6 +100,7 @@ def config_from_args(args, height_shape, normal_model, scheme, material_known=Tr
                      fit_specular=args.fit_specular or unknown, fit_ior=args.fit_ior or unknown,
                      fit_env_scale=args.fit_env_scale or (unknown and environment),
                      fit_falloff=args.fit_falloff or unknown, noise_weight=args.noise_weight,
+                     env_blur=parse_blur(args.env_blur),
                      polish_iterations=(args.polish if args.polish is not None else
                                         (3 * args.iterations // 5 if unknown and args.optimizer == "adam" else 0)),
                      env=replace(FitConfig().env, glossy=args.env_glossy, glossy_samples=args.env_samples)).validate()

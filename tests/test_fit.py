@@ -184,3 +184,29 @@ def test_noise_weight_weighs_bright_pixels_down(T):
     exact = (truth / 0.01).ravel()
     assert problem.value_and_grad(exact, (8, 16))[0] == pytest.approx(plain.value_and_grad(exact, (8, 16))[0],
                                                                         rel=1e-3)
+
+
+def test_env_blur_continuation_blurs_the_room_per_stage(T):
+    """env_blur: the environment blurred per stage (a continuation); the blur keeps the map's
+    power and spreads a spike; one blur per stage or a clear error."""
+    from bumpfit._base.errors import BumpfitError
+    from bumpfit._fit.driver import blurred_environment
+    from bumpfit._scene.environment import LatLongEnvironment, latlong_solid_angles
+    img = np.full((33, 64, 3), 0.1, np.float32)
+    img[10, 20] = 100.0
+    env = LatLongEnvironment(img, T=T, scale=2.0)
+    out = blurred_environment(env, 6.0)
+    b = out.radiance_np()
+    w = latlong_solid_angles(33, 64)[..., None]
+    assert b.shape == img.shape and out.scale == env.scale
+    assert b.max() < 0.2 * img.max() and np.all(np.isfinite(b))
+    assert (b * w).sum() == pytest.approx((img * w).sum(), rel=0.02)
+    with pytest.raises(BumpfitError):
+        FitConfig(schedule=((8, 16), (8, 16)), env_blur=(4.0,)).validate()
+    scene, lights, targets, truth = tiny_problem(T, texels=(8, 16), image=24, lights=3)
+    room = LatLongEnvironment(img, T=T, scale=0.05)
+    lit = [to_numpy(i, scene.camera) for i in render(replace(scene, height=HeightField(truth / 0.01, scale=0.01, T=T),
+                                                                  environment=room), lights=lights, T=T)]
+    cfg = FitConfig(iterations=20, schedule=((8, 16), (8, 16)), env_blur=(8.0, 0.0), levels=2)
+    result = fit(replace(scene, environment=room), lights, lit, 0.01, cfg, truth=truth, T=T, progress=False)
+    assert len(result.log) == 20 and np.all(np.isfinite(result.height))

@@ -35,6 +35,7 @@ class FitConfig:
     material_lr_scale: float = 10.0       # the material unknowns' step relative to lr (see _run_adam)
     material_warmup: int = 150             # iterations in which only the material unknowns move
     polish_iterations: int = 0            # adam: the last stage's final iterations as L-BFGS on the height alone
+    env_blur: tuple = ()                  # per stage, the environment's blur in degrees (0: sharp): a continuation
     levels: int = 5                       # pyramid levels of the height parametrisation (1: plain texels)
     smoothness: float = 1e-6
     loss: str = "l2"
@@ -82,6 +83,10 @@ class FitConfig:
             raise BumpfitError("--polish follows Adam: use it with --optimizer adam")
         if not (self.noise_weight >= 0 and np.isfinite(self.noise_weight)):
             raise BumpfitError(f"noise_weight must be >= 0, got {self.noise_weight}")
+        if self.env_blur and (len(self.env_blur) != len(self.schedule) or min(self.env_blur) < 0):
+            raise BumpfitError("env_blur needs one blur (degrees, >= 0) per stage of the schedule")
+        if self.env_blur and self.backend != "shader":
+            raise BumpfitError("env_blur (a continuation) is implemented for the shader backend only")
         if self.levels < 1:
             raise BumpfitError("levels must be at least 1")
         if not self.schedule or any(min(s) < 1 for s in self.schedule):

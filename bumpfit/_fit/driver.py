@@ -60,6 +60,19 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
     else:
         problem = ShaderProblem(scene, lights, targets, height_scale, cfg, T, pixel_mask=pixel_mask, cameras=cameras,
                                 env_rotations=env_rotations)
+    sharp_problem, stage_problems = problem, {}
+
+    def problem_for(stage):
+        """The stage's problem: with cfg.env_blur, its environment blurred (a continuation:
+        a sharp probe's mirror and glossy terms make the loss non-convex in the normal)."""
+        blur = cfg.env_blur[stage] if cfg.env_blur else 0.0
+        if not blur or scene.environment is None:
+            return sharp_problem
+        if blur not in stage_problems:
+            stage_problems[blur] = ShaderProblem(
+                replace(scene, environment=blurred_environment(scene.environment, blur)), lights, targets,
+                height_scale, cfg, T, pixel_mask=pixel_mask, cameras=cameras, env_rotations=env_rotations)
+        return stage_problems[blur]
     wrap_u = scene.surface.wrap_u
     stage_iters = cfg.stage_iterations()
     state = {"stage": 0, "it": 0, "values": None, "adam": None, "height": None, "log": [], "elapsed": 0.0}
@@ -83,6 +96,7 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
     try:
         for s in range(state["stage"], len(cfg.schedule)):
             shape = tuple(cfg.schedule[s])
+            problem = problem_for(s)
             mask, coverage = problem.observation(shape, cfg.observe)
             caps = polar_caps(shape, cfg.polar_cap_deg) if wrap_u else np.zeros(shape, bool)
             scored = mask & ~caps           # the caps are fitted with the rest but scored apart
@@ -184,6 +198,18 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
         metrics["warning"] = "no texel is observed: the targets constrain nothing (check lights and camera)"
     return FitResult(height=world, observed=scored, log=log, metrics=metrics, renders=renders, coverage=coverage,
                      material=material_values)
+
+
+def blurred_environment(env, sigma_deg: float):
+    """The map Gaussian-blurred by about ``sigma_deg`` (in texels of latitude: wrapping in
+    longitude, clamped at the poles), same frame and scale."""
+    from scipy.ndimage import gaussian_filter
+    from .._scene.environment import LatLongEnvironment
+    img = np.asarray(env.radiance_np(), np.float64)
+    H, W = img.shape[:2]
+    sv, su = sigma_deg * (H - 1) / 180.0, sigma_deg * W / 360.0
+    out = gaussian_filter(img, (sv, su, 0), mode=("nearest", "wrap", "nearest"))
+    return LatLongEnvironment(out.astype(np.float32), T=env.T, to_world=env.rotation, scale=env.scale)
 
 
 def partial_context(grads, context):
