@@ -86,7 +86,8 @@ def parse_blur(text):
 def config_from_args(args, height_shape, normal_model, scheme, material_known=True, environment=False):
     """The FitConfig of the fit command. Targets that do not state their material (a photograph,
     or Mitsuba's own BSDFs) have it recovered: one albedo (per texel with --fit-albedo texel),
-    the specular lobe, a dielectric coat's index and, under an environment, its scale."""
+    the specular lobe, a dielectric coat's index, the diffuse falloff and, under an environment,
+    its scale; and the last 60% of the iterations become L-BFGS polish (--polish)."""
     from dataclasses import replace
     from ._fit.config import FitConfig, parse_schedule
     H, W = height_shape
@@ -245,7 +246,7 @@ def add_commands(sub, add_device_options, positive_int, finite_float):
     d.add_argument("--envmap", default=None, help="a lat-long HDR probe (.exr or .hdr) for the room (default: "
                                                   "Mitsuba's sunsky, baked at run time)")
     d.add_argument("--views", type=positive_int, default=None, help="turntable azimuths per camera ring (default 4)")
-    d.add_argument("--lights", type=positive_int, default=None, help="lights of the rig per view (default 4)")
+    d.add_argument("--lights", type=positive_int, default=None, help="lights of the rig per view (default 3)")
     d.add_argument("--quick", action="store_true", help="a small configuration: a look in under 30 s")
     d.add_argument("--force", action="store_true", help="write into an existing output folder")
     d.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -144,8 +144,7 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                     # shrink with the curvature): quasi-Newton steps on the height, material held
                     fixed = {k: v for k, v in variables.items() if k != "x"}
                     x = _run_optimistix(grads, param, replace(cfg, optimizer="lbfgs"), variables["x"], polish,
-                                        lambda it, *a: record(adam_iters + it, *a), T, fixed=fixed,
-                                        history=10)
+                                        lambda it, *a: record(adam_iters + it, *a), T, fixed=fixed)
                     variables = dict(variables, x=x)
             else:
                 variables = {"x": _run_optimistix(grads, param, cfg, variables["x"], stage_iters[s], record, T)}
@@ -257,7 +256,7 @@ def _run_adam(grads, param, cfg, variables, start_it, n_iters, adam, record, sav
     return snapshot()
 
 
-def _run_optimistix(grads, param, cfg, coeffs, n_iters, record, T, fixed=None, history=10):
+def _run_optimistix(grads, param, cfg, coeffs, n_iters, record, T, fixed=None):
     """An optimistix minimiser over the height coefficients; ``fixed``: other named variables
     (the material) held at their values."""
     from .jax_bridge import minimise
@@ -274,5 +273,5 @@ def _run_optimistix(grads, param, cfg, coeffs, n_iters, record, T, fixed=None, h
             record(evals["n"], value, lambda: np.array(param.compose(x), dtype=np.float64))
         evals["n"] += 1
         return value, np.array(g["x"], dtype=np.float64)
-    x, _ = minimise(value_and_grad, coeffs, cfg.optimizer, max_steps=n_iters, history=history)
+    x, _ = minimise(value_and_grad, coeffs, cfg.optimizer, max_steps=n_iters)
     return x

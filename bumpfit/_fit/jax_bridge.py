@@ -43,7 +43,7 @@ def make_jax_objective(value_and_grad, size: int):
     return objective
 
 
-def minimise(value_and_grad, x0: np.ndarray, solver: str, max_steps: int, history: int = 10):
+def minimise(value_and_grad, x0: np.ndarray, solver: str, max_steps: int):
     """Run an optimistix minimiser ('lbfgs' or 'ncg') from x0; returns (x, result message)."""
     import jax.numpy as jnp
     import optimistix as optx
@@ -54,7 +54,7 @@ def minimise(value_and_grad, x0: np.ndarray, solver: str, max_steps: int, histor
     objective = make_jax_objective(scaled, x0.size)
     # tolerances far below what the image loss can reach: the step budget ends the run
     if solver == "lbfgs":
-        s = optx.LBFGS(rtol=1e-12, atol=1e-14, history_length=history)
+        s = optx.LBFGS(rtol=1e-12, atol=1e-14)
     elif solver == "ncg":
         s = optx.NonlinearCG(rtol=1e-12, atol=1e-14)
     else:

@@ -183,8 +183,8 @@ class ShaderProblem(Objective):
                 # mean: a median can be 0 where the light leaves half the lanes dark)
                 lum = [targets[k].reshape(-1, 3)[idx].mean(1) for k in images]
                 ref = max(float(np.mean(np.concatenate(lum))), 1e-12) if idx.size else 1.0
-                weights = [T.Float((1.0 / (np.maximum(y, 0.0) / ref + 1.0 / cfg.noise_weight)
-                                    / cfg.noise_weight).astype(np.float32)) for y in lum]
+                weights = [T.Float((1.0 / (1.0 + cfg.noise_weight * np.maximum(y, 0.0) / ref)).astype(np.float32))
+                           for y in lum]
                 dr.make_opaque(weights)
             vlights = [lights[k] for k in images]
             if vscene.environment is not None:       # computed now: a frozen loss may only read what exists

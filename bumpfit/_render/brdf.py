@@ -24,12 +24,17 @@ def transmittance(mu, ior):
     return 1.0 - 0.5 * (rs * rs + rp * rp)
 
 
+def coat_transmittance(mu, ior):
+    """t(mu) / t(1): the coat's transmittance normalised at normal incidence, so that the albedo
+    keeps its meaning there (numpy or Dr.Jit arrays)."""
+    return transmittance(mu, ior) / (1.0 - schlick_f0(ior))
+
+
 def coat_factor(ndl, ndv, ior):
     """The dielectric coat's diffuse factor t(n . l) t(n . v) / t(1)^2 (1 without a coat)."""
     if ior is None:
         return 1.0
-    t1 = 1.0 - ((ior - 1.0) / (ior + 1.0)) ** 2
-    return transmittance(ndl, ior) * transmittance(ndv, ior) / (t1 * t1)
+    return coat_transmittance(ndl, ior) * coat_transmittance(ndv, ior)
 
 
 FALLOFF_KNOTS = 9      # knots of a recovered diffuse falloff, uniform in sqrt(mu): dense at grazing

@@ -39,7 +39,7 @@ import numpy as np
 from .._base.errors import BumpfitError
 from .._scene.environment import LatLongEnvironment, latlong_bilinear, latlong_directions, latlong_solid_angles
 from .._scene.scene import DirectionalLight
-from .brdf import schlick_f0
+from .brdf import FALLOFF_KNOTS, as_knots, coat_transmittance, schlick_f0
 
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 GLOSSY_MODELS = ("prefiltered", "sampled", "quadrature")
@@ -59,7 +59,6 @@ class EnvLightingOptions:
     extract_suns: bool = True      # take compact bright regions out as directional lights
     sun_share: float = 0.02        # ... holding at least this share of the map's power
     sun_radius_deg: float = 6.0    # ... within this angle of their centre
-    sun_lights: int = 1            # directional lights per source (> 1: its extent, see extract_suns)
 
     def key(self):
         return astuple(self)
@@ -214,12 +213,8 @@ def coat_band_table(order: int) -> np.ndarray:
     """(len(COAT_IORS), order + 1): B_l(ior) / A_l, the Funk-Hecke factors of the coated
     diffuse kernel mu t(mu) / t(1) over those of the clamped cosine (bands where A_l = 0 get 1)."""
     if order not in _COAT:
-        from .brdf import transmittance
-        rows = []
-        for n in COAT_IORS:
-            t1 = 1.0 - ((n - 1) / (n + 1)) ** 2
-            rows.append(kernel_band_ratios(lambda mu: mu * transmittance(mu, n) / t1, order, nodes=256))
-        _COAT[order] = np.stack(rows)
+        _COAT[order] = np.stack([kernel_band_ratios(lambda mu: mu * coat_transmittance(mu, n), order, nodes=256)
+                                 for n in COAT_IORS])
     return _COAT[order]
 
 
@@ -248,7 +243,6 @@ def falloff_band_table(order: int) -> np.ndarray:
     of the clamped cosine, hat_k the knot's hat function (brdf.falloff_curve): the bands of a
     recovered falloff's kernel mu t(mu) are these rows weighted by the knots, linear in them."""
     if order not in _FALLOFF:
-        from .brdf import FALLOFF_KNOTS
         hat = lambda k: (lambda mu: mu * np.maximum(1.0 - np.abs(np.sqrt(mu) * (FALLOFF_KNOTS - 1) - k), 0.0))
         _FALLOFF[order] = np.stack([kernel_band_ratios(hat(k), order, zero_band=0.0) for k in range(FALLOFF_KNOTS)])
     return _FALLOFF[order]
@@ -338,17 +332,14 @@ def _components(mask):
     return roots[left]
 
 
-def extract_suns(radiance, directions, solid_angles, share, radius_deg, lights_per_sun=1):
+def extract_suns(radiance, directions, solid_angles, share, radius_deg):
     """Split an (H, W, 3) map into compact bright sources and the rest.
 
     A source is a connected region of texels brighter than 50x the map's median luminance (and
     1% of its peak), holding at least ``share`` of the map's power and lying within
     ``radius_deg`` of its power-weighted centre. Its texels are filled with the median of a
     ring around it; what they held above that level becomes a directional light whose
-    irradiance vector is the sum of (L - fill) dOmega w. With ``lights_per_sun`` N > 1 the
-    source keeps its extent: its texels go to the nearest of its N brightest and each group
-    becomes a light (a sun spread over a few texels blurs a glossy highlight by its width, which
-    a single direction misses). Returns ([(direction, rgb)], sky)."""
+    irradiance vector is the sum of (L - fill) dOmega w. Returns ([(direction, rgb)], sky)."""
     Y = radiance @ LUMINANCE
     power = Y * solid_angles
     total = float(power.sum())
@@ -381,16 +372,11 @@ def extract_suns(radiance, directions, solid_angles, share, radius_deg, lights_p
             region = region | grown
         w = directions[region]
         excess = np.clip(radiance[region] - fill, 0, None) * solid_angles[region][:, None]    # P, 3
-        seeds = np.argsort(-(excess @ LUMINANCE))[:max(1, int(lights_per_sun))]
-        group = np.argmax(w @ w[seeds].T, axis=1)
-        for g in range(len(seeds)):
-            part, wg = excess[group == g], w[group == g]
-            vec = (part @ LUMINANCE)[:, None] * wg
-            if not vec.any():
-                continue
-            direction = vec.sum(0) / max(np.linalg.norm(vec.sum(0)), 1e-30)
-            suns.append((direction, (part * (wg @ direction)[:, None]).sum(0)))
+        vec = (excess @ LUMINANCE)[:, None] * w
+        direction = vec.sum(0) / max(np.linalg.norm(vec.sum(0)), 1e-30)
+        irradiance = (excess * (w @ direction)[:, None]).sum(0)
         sky[region] = fill
+        suns.append((direction, irradiance))
     return suns, sky
 
 
@@ -435,8 +421,7 @@ class EnvironmentLighting:
         H, W = radiance.shape[:2]
         dirs, omega = latlong_directions(H, W), latlong_solid_angles(H, W)
         if options.extract_suns:
-            suns, sky = extract_suns(radiance, dirs, omega, options.sun_share, options.sun_radius_deg,
-                                     options.sun_lights)
+            suns, sky = extract_suns(radiance, dirs, omega, options.sun_share, options.sun_radius_deg)
         else:
             suns, sky = [], radiance
         self.sun_local = [d for d, _ in suns]                        # the map's own frame
@@ -496,34 +481,25 @@ class EnvironmentLighting:
             self._glossy[rows] = LatLongEnvironment(downsample_latlong(self.sky, rows).astype(np.float32), T=self.T)
         return self._glossy[rows]
 
-    def irradiance_falloff(self, n, knots):
-        """Diffuse irradiance of the sky at world normals n (unscaled) through a recovered
-        falloff: the kernel mu t(mu) in place of the clamped cosine (falloff_band_table)."""
-        local = self.env.to_local(n)
-        basis = sh_basis(local.x, local.y, local.z, self.options.sh_order)
-        from .brdf import as_knots
-        table = falloff_band_table(self.options.sh_order)
-        knots = as_knots(knots)
-        ratios = [sum(float(table[k, l]) * w for k, w in enumerate(knots)) for l in range(table.shape[1])]
-        e = 0.0
-        for k, c in zip(self.sh_used, self.sh):
-            e = e + basis[k] * c * ratios[self.sh_band[k]]
-        return dr.fmax(e, 0.0)
-
-    def irradiance(self, n, ior=None):
+    def irradiance(self, n, ior=None, falloff=None):
         """Diffuse irradiance of the sky at world normals n (unscaled), clamped at zero. With a
-        coat's ``ior``, the sky weighted by t(n . w) / t(1) as well: the kernel mu t(mu) / t(1)
-        in place of the clamped cosine, its bands interpolated in ior from a table."""
+        recovered ``falloff`` (its knots) the sky is weighted by t(n . w) as well, the kernel
+        mu t(mu) in place of the clamped cosine (falloff_band_table, linear in the knots);
+        else with a coat's ``ior`` by t(n . w) / t(1), its bands interpolated in ior from a
+        table."""
         local = self.env.to_local(n)
-        basis = sh_basis(local.x, local.y, local.z, self.options.sh_order)
+        order = self.options.sh_order
+        basis = sh_basis(local.x, local.y, local.z, order)
+        ratios = None                   # per band l: B_l / A_l of the kernel
+        if falloff is not None:
+            table, knots = falloff_band_table(order), as_knots(falloff)
+            ratios = [sum(float(table[k, l]) * w for k, w in enumerate(knots)) for l in range(order + 1)]
+        elif ior is not None:
+            ratios = coat_band_ratios(order, ior, self.T)
         e = 0.0
-        if ior is None:
-            for k, c in zip(self.sh_used, self.sh):
-                e = e + basis[k] * c
-            return dr.fmax(e, 0.0)
-        ratios = coat_band_ratios(self.options.sh_order, ior, self.T)       # per band l: B_l(ior) / A_l
         for k, c in zip(self.sh_used, self.sh):
-            e = e + basis[k] * c * ratios[self.sh_band[k]]
+            term = basis[k] * c
+            e = e + (term * ratios[self.sh_band[k]] if ratios is not None else term)
         return dr.fmax(e, 0.0)
 
     def glossy(self, n, n_geo, v, ks, shininess, pixel_id, sub_sample=0, samples_per_pixel=1, rows=None,

@@ -18,7 +18,7 @@ import drjit as dr
 import numpy as np
 
 from .._scene.environment import reflect
-from .brdf import brdf_cos_parts, falloff_curve, transmittance
+from .brdf import brdf_cos_parts, coat_transmittance, falloff_curve
 from .._base.errors import BumpfitError
 from .._scene.normals import MODELS, perturbed_normal
 from .._scene.scene import DirectionalLight, PointLight
@@ -149,15 +149,16 @@ def environment_term(scene, hits, normal, T, options=None, parts=False):
     v = -hits.d
     light = lighting_of(env, options)
     scale = env.scale
-    if m.falloff is not None:       # a recovered falloff: t(n . w) on the way in, t(n . v) out
-        outgoing = falloff_curve(dr.fmax(dr.dot(normal, v), 0.0), m.falloff)
-        diffuse = light.irradiance_falloff(normal, m.falloff) * (outgoing * scale / math.pi)
-    elif m.ior is None:
-        diffuse = light.irradiance(normal) * (scale / math.pi)
-    else:   # the coat weighs the sky by t(n . w) on the way in and t(n . v) on the way out
-        t1 = 1.0 - ((m.ior - 1.0) / (m.ior + 1.0)) ** 2
-        outgoing = transmittance(dr.fmax(dr.dot(normal, v), 0.0), m.ior) / t1
-        diffuse = light.irradiance(normal, m.ior) * (outgoing * scale / math.pi)
+    # a recovered falloff or a coat weighs the sky by t(n . w) on the way in (irradiance's
+    # kernel) and by t(n . v) on the way out, as brdf_cos_parts weighs a light
+    ndv = dr.fmax(dr.dot(normal, v), 0.0)
+    if m.falloff is not None:
+        outgoing = falloff_curve(ndv, m.falloff)
+    elif m.ior is not None:
+        outgoing = coat_transmittance(ndv, m.ior)
+    else:
+        outgoing = 1.0
+    diffuse = light.irradiance(normal, m.ior, m.falloff) * (outgoing * scale / math.pi)
     rest = 0.0
     for sun in light.suns:
         d_sun, r_sun = shade(scene, hits, normal, DirectionalLight(sun.direction, sun.irradiance * scale), T, parts=True)
