@@ -22,6 +22,9 @@ def add_fit_options(p, positive_int, finite_float, iterations):
     p.add_argument("--smoothness", type=finite_float, default=d.smoothness,
                    help=f"weight of the smoothness prior on D (default {d.smoothness})")
     p.add_argument("--loss", choices=("l2", "l1", "huber"), default=d.loss, help="image loss (default l2)")
+    p.add_argument("--huber-delta", type=finite_float, default=d.huber_delta, metavar="F",
+                   help="--loss huber: its knee as a fraction of the targets' mean radiance; larger residuals (a path "
+                        f"tracer's fireflies, glints) pull linearly, not quadratically (default {d.huber_delta})")
     p.add_argument("--shared-weight", type=finite_float, default=d.shared_weight, metavar="W",
                    help="weight of the residual a view's images share (the environment's light): 1 fits images as they "
                         f"are, 0 only what the moving light changes (default {d.shared_weight})")
@@ -94,7 +97,7 @@ def config_from_args(args, height_shape, normal_model, scheme, material_known=Tr
     schedule = parse_schedule(args.schedule) if args.schedule else ((H, W),)
     unknown = not material_known
     return FitConfig(optimizer=args.optimizer, iterations=args.iterations, schedule=schedule, lr=args.lr,
-                     smoothness=args.smoothness, loss=args.loss, shared_weight=args.shared_weight, backend=args.backend,
+                     smoothness=args.smoothness, loss=args.loss, huber_delta=args.huber_delta, shared_weight=args.shared_weight, backend=args.backend,
                      normal_model=args.normal_model or normal_model, scheme=args.scheme or scheme,
                      spp=args.spp, supersample=args.supersample, min_view_cos=args.min_view_cos, material_warmup=args.material_warmup, lobe=args.lobe or ("ggx" if unknown else FitConfig.lobe), checkpoint_every=args.checkpoint_every, levels=args.levels,
                      fit_albedo=args.fit_albedo if (args.fit_albedo != "none" or not unknown) else "constant",
@@ -137,7 +140,6 @@ def cmd_fit(args):
     from ._fit.targets import load_targets
     init(args.device, args.threads)
     targets = load_targets(args.targets)             # bad input stops here, before anything is written
-    out = prepare_out_dir(args.out, args.force, args.resume)
     if args.scene:              # override the manifest's surface, material and camera (not the lights)
         from dataclasses import replace
         from ._scene.scene_xml import load_scene
@@ -148,6 +150,7 @@ def cmd_fit(args):
     known = targets.material_known or bool(args.scene)
     cfg = config_from_args(args, targets.height_shape, targets.normal_model, targets.scheme, material_known=known,
                            environment=targets.scene.environment is not None)
+    out = prepare_out_dir(args.out, args.force, args.resume)    # after the options are checked: nothing written before
     if not known:
         what = ["albedo" if cfg.fit_albedo == "constant" else "albedo per texel", "specular lobe", "coat index",
                 "diffuse falloff"]

@@ -151,6 +151,15 @@ def test_unknown_names_are_usage_errors(argv, capsys):
 def test_bad_schedule(good_targets, tmp_path, capsys):
     assert main(["fit", "--targets", str(good_targets), "--out", str(tmp_path / "o"), "--schedule", "8xq"]) == 2
     assert "schedule" in one_line_error(capsys)
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("delta", ["0", "-0.1"])
+def test_bad_huber_knee(delta, good_targets, tmp_path, capsys):
+    assert main(["fit", "--targets", str(good_targets), "--out", str(tmp_path / "o"), "--loss", "huber",
+                 "--huber-delta", delta]) == 2
+    assert "huber" in one_line_error(capsys)
+    assert not (tmp_path / "o").exists()
 
 
 def test_demo_with_a_missing_envmap(tmp_path, capsys):

@@ -61,6 +61,30 @@ def test_tiny_fit_converges_from_flat(T, optimizer):
     assert result.log[0]["loss"] > 10 * result.log[-1]["loss"]
 
 
+def test_render_images_renders_only_the_chosen_images(T):
+    scene, lights, targets, truth = tiny_problem(T, texels=(8, 16), image=24, lights=4)
+    cfg = FitConfig(iterations=4, schedule=((8, 16),), levels=2)
+    every = fit(scene, lights, targets, 0.01, cfg, truth=truth, T=T, progress=False)
+    some = fit(scene, lights, targets, 0.01, cfg, truth=truth, T=T, progress=False, render_images=[1, 3])
+    assert [r is None for r in some.renders] == [True, False, True, False]
+    for k in (1, 3):        # the same image as when every image is rendered
+        np.testing.assert_allclose(some.renders[k], every.renders[k], rtol=1e-5, atol=1e-7)
+
+
+def test_huber_knee_follows_the_exposure(T):
+    """--huber-delta is relative to the targets' mean radiance: an exposure 4x brighter moves
+    the knee with it, and the loss at any height scales as the images do (Huber is linear in
+    the residual's scale once the knee scales too)."""
+    scene, lights, targets, truth = tiny_problem(T, texels=(8, 16), image=24, lights=4)
+    cfg = FitConfig(schedule=((8, 16),), loss="huber", huber_delta=0.05, smoothness=0.0)
+    dim = ShaderProblem(scene, lights, targets, 0.01, cfg, T)
+    bright = ShaderProblem(replace(scene, material=replace(scene.material, albedo=(3.2, 3.2, 3.2))), lights,
+                           [4.0 * t for t in targets], 0.01, cfg, T)
+    assert bright.huber_delta == pytest.approx(4.0 * dim.huber_delta, rel=1e-5)
+    x = np.random.default_rng(0).normal(size=8 * 16) * 0.5
+    assert bright.value_and_grad(x, (8, 16))[0] == pytest.approx(4.0 * dim.value_and_grad(x, (8, 16))[0], rel=1e-4)
+
+
 def test_coarse_to_fine_schedule_runs_and_converges(T):
     scene, lights, targets, truth = tiny_problem(T)
     cfg = FitConfig(iterations=300, schedule=((4, 8), (8, 16), (16, 32)), levels=2)

@@ -41,7 +41,7 @@ class FitConfig:
     loss: str = "l2"
     shared_weight: float = 0.1            # weight of the residual the images of a view share (see ShaderProblem.residuals)
     noise_weight: float = 0.0             # > 0: residuals weighed by 1 / (1 + noise_weight Y / Y_mean) (ShaderProblem)
-    huber_delta: float = 0.01
+    huber_delta: float = 0.04             # Huber's knee, relative to the targets' mean radiance (the loss's pixels)
     lobe: str = "phong"                   # the specular lobe fitted when the material is unknown: phong or ggx
     polar_cap_deg: float = 20.0          # lat-long texels this close to a pole are scored apart (metrics)
     min_view_cos: float = 0.0             # pixels seen more grazing than this (smooth n . v) stay out of the loss
@@ -87,6 +87,8 @@ class FitConfig:
             raise BumpfitError("env_blur needs one blur (degrees, >= 0) per stage of the schedule")
         if self.env_blur and self.backend != "shader":
             raise BumpfitError("env_blur (a continuation) is implemented for the shader backend only")
+        if not (self.huber_delta > 0 and np.isfinite(self.huber_delta)):
+            raise BumpfitError(f"--huber-delta must be > 0, got {self.huber_delta}")
         if self.levels < 1:
             raise BumpfitError("levels must be at least 1")
         if not self.schedule or any(min(s) < 1 for s in self.schedule):

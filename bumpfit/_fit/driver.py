@@ -38,14 +38,16 @@ class FitResult:
 
 
 def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=None, progress=True,
-        checkpoint=None, resume=False, pixel_mask=None, cameras=None, env_rotations=None, start_height=None):
+        checkpoint=None, resume=False, pixel_mask=None, cameras=None, env_rotations=None, start_height=None,
+        render_images=None):
     """Recover the height map. ``truth`` (world units, any resolution) enables error metrics.
 
     checkpoint: a path written every ``cfg.checkpoint_every`` iterations and on Ctrl-C;
     resume: continue from it (same options required). pixel_mask: (H, W) bool of the pixels that
     may enter the loss (default: every pixel wholly on the surface or wholly off it).
     cameras / env_rotations: per image, its own camera and the environment's rotation (a
-    turntable plan), or None for the scene's.
+    turntable plan), or None for the scene's. render_images: the indices of the targets whose
+    fitted image FitResult.renders holds (None in the other places; default: every image).
     """
     from tqdm.auto import tqdm
     from .._base.backend import array_namespace
@@ -168,7 +170,7 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
         a_np = [float(np.array(c)[0]) for c in a]
         fitted_material = replace(fitted_material or scene.material, albedo=tuple(a_np))
         material_values["albedo"] = np.asarray(a_np)
-    renders = problem.render_numpy(D_final, shape, fitted_material, fitted_env_scale)
+    renders = problem.render_numpy(D_final, shape, fitted_material, fitted_env_scale, only=render_images)
     # the lat-long chart is singular at the poles (p_u -> 0: texels shrink to nothing and a
     # texel's slope is ill-defined): texels beyond cfg.polar_cap_deg of latitude are fitted like
     # the rest but scored apart, so that "observed" means the part of the map the fit can stand by

@@ -31,6 +31,11 @@ def _fmt(v, spec="{:.3g}"):
     return "-" if v is None else spec.format(v)
 
 
+def report_image_picks(n):
+    """The images the report shows (target / fit / residual): the first, middle and last of n."""
+    return sorted(set(np.linspace(0, n - 1, min(3, n)).round().astype(int).tolist())) if n else []
+
+
 def _image_panels(fig, spec, renders, targets):
     """Row of target / fit / |residual| triples for the first, middle and last image."""
     n = min(len(renders), len(targets))
@@ -40,7 +45,7 @@ def _image_panels(fig, spec, renders, targets):
         ax.axis("off")
         ax.text(0.5, 0.5, "no images", ha="center", va="center")
         return
-    picks = sorted(set(np.linspace(0, n - 1, min(3, n)).round().astype(int).tolist()))
+    picks = report_image_picks(n)
     for slot, k in enumerate(picks):
         t, f = _rgb(targets[k]), _rgb(renders[k])
         h, w = min(t.shape[0], f.shape[0]), min(t.shape[1], f.shape[1])   # guard: same camera expected

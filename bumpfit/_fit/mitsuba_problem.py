@@ -27,6 +27,11 @@ class MitsubaProblem(Objective):
         self.hits = trace(scene, T, 1)             # same geometry: the observed mask is shared
         self.targets = [T.Float(np.ascontiguousarray(img, dtype=np.float32).ravel()) for img in targets]
         self.n_values = targets[0].size * len(targets)
+        # Huber's knee relative to the targets' mean radiance over the surface's pixels
+        on = np.array(self.hits.hit, dtype=bool)
+        mean = float(np.mean([np.asarray(img, np.float64)[..., :3].reshape(-1, 3)[on].mean() for img in targets])) \
+            if on.any() else 1.0
+        self.huber_delta = cfg.huber_delta * max(mean, 1e-12)
         self.integrator = "path" if scene.environment is not None else "direct"
         self._scenes = {}
         self.evaluations = 0
@@ -58,7 +63,7 @@ class MitsubaProblem(Objective):
         self.evaluations += 1
         total = 0.0
         for img, tgt in zip(self._render_all(values, shape, self.evaluations), self.targets):
-            total += dr.sum(_residual_loss(img.array - tgt, self.cfg.loss, self.cfg.huber_delta))
+            total += dr.sum(_residual_loss(img.array - tgt, self.cfg.loss, self.huber_delta))
         data = total / self.n_values
         if self.cfg.smoothness:
             hf = HeightField.from_values(values, shape, self.height_scale, self.scene.surface.wrap_u, T=self.T)
@@ -69,8 +74,9 @@ class MitsubaProblem(Objective):
     def render(self, values, shape, material=None):
         return self._render_all(values, shape, 10_000 + self.evaluations)
 
-    def render_numpy(self, values, shape, material=None, env_scale=None):
-        return [self.to_numpy(img) for img in self.render(values, shape, material)]
+    def render_numpy(self, values, shape, material=None, env_scale=None, only=None):
+        imgs = [self.to_numpy(img) for img in self.render(values, shape, material)]
+        return imgs if only is None else [img if k in set(only) else None for k, img in enumerate(imgs)]
 
     def observation(self, shape, policy):
         from .observe import observed_mask

@@ -195,6 +195,11 @@ class ShaderProblem(Objective):
                                    weights=weights))
         # normalised as before compaction: per whole pixel (surface or background), image and channel
         self.n_values = max(sum(float(v.samples.whole_pixels) * len(v.images) for v in self.views), 1.0) * 3
+        # Huber's knee in radiance: relative to the targets' mean over the loss's lanes, so that
+        # it follows the photographs' exposure
+        lane_sum = sum(float(dr.sum(dr.sum(t))[0]) for v in self.views for t in v.targets)
+        lanes = sum(3.0 * v.samples.surface_pixels * len(v.images) for v in self.views)
+        self.huber_delta = cfg.huber_delta * max(lane_sum / max(lanes, 1.0), 1e-12)
 
     def _trace(self, scene):
         hits = trace(scene, self.T, self.cfg.supersample)
@@ -219,20 +224,25 @@ class ShaderProblem(Objective):
             scene = replace(scene, environment=scene.environment.with_frame(scale=env_scale))
         return replace(scene, material=material) if material is not None else scene
 
-    def render(self, values, shape, material=None, env_scale=None):
-        """Full-frame images under every light, in the targets' order (for outputs)."""
+    def render(self, values, shape, material=None, env_scale=None, only=None):
+        """Full-frame images under every light, in the targets' order (for outputs); with
+        ``only`` (image indices), just those, None in the other places."""
         out = [None] * sum(len(v.images) for v in self.views)
+        wanted = set(range(len(out))) if only is None else set(only)
         for v in self.views:
+            picked = [(k, light) for k, light in zip(v.images, v.lights) if k in wanted]
+            if not picked:
+                continue
             hits = self.view_hits(v)
             scene = _spread(self._with(v, values, shape, material, env_scale), dr.width(hits.hit), self.T)
-            imgs = render(scene, normal_model=self.cfg.normal_model,
-                          scheme=self.cfg.scheme, lights=v.lights, hits=hits, T=self.T, env_options=self.cfg.env)
-            for k, img in zip(v.images, imgs):
+            imgs = render(scene, normal_model=self.cfg.normal_model, scheme=self.cfg.scheme,
+                          lights=[light for _, light in picked], hits=hits, T=self.T, env_options=self.cfg.env)
+            for (k, _), img in zip(picked, imgs):
                 out[k] = to_numpy(img, v.scene.camera)
         return out
 
-    def render_numpy(self, values, shape, material=None, env_scale=None):
-        return self.render(values, shape, material, env_scale)
+    def render_numpy(self, values, shape, material=None, env_scale=None, only=None):
+        return self.render(values, shape, material, env_scale, only)
 
     def observation(self, shape, policy):
         """Union over views of the observed texels, and the coverage map: per texel, how many
@@ -325,7 +335,7 @@ class ShaderProblem(Objective):
             for k, r in enumerate(self.residuals(images, view.targets)):
                 term = 0.0
                 for c in range(3):
-                    term = term + _residual_loss(r[c], cfg.loss, cfg.huber_delta)
+                    term = term + _residual_loss(r[c], cfg.loss, self.huber_delta)
                 per_lane = per_lane + (term * view.weights[k] if view.weights is not None else term)
             data = data + dr.sum(per_lane)
         if isinstance(data, float):        # no lane at all: still a Dr.Jit value of the unknowns
