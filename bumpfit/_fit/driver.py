@@ -191,8 +191,11 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
         metrics["normal_mae_deg"] = normal_mae_deg(n_fit, n_true, scored)
         if wrap_u:          # a lat-long map: the error by latitude, the caps apart
             cap = 90.0 - cfg.polar_cap_deg
-            metrics["latitude_bands"] = latitude_table(world, truth_f, seen, n_fit, n_true)
-            cap_rows = latitude_table(world, truth_f, seen, n_fit, n_true, bands=((90, cap), (-cap, -90)))
+            # one offset and one spread with the headline (the scored texels): the caps' stem
+            # dimple would otherwise widen the spread and shrink every band's figure
+            metrics["latitude_bands"] = latitude_table(world, truth_f, seen, n_fit, n_true, reference=scored)
+            cap_rows = latitude_table(world, truth_f, seen, n_fit, n_true, bands=((90, cap), (-cap, -90)),
+                                      reference=scored)
             metrics["polar_caps"] = {"cap_deg": cfg.polar_cap_deg, "seen_fraction": float((seen & caps).sum() / max(caps.sum(), 1)),
                                      "bands": cap_rows}
     if not scored.any():

@@ -50,16 +50,20 @@ def polar_caps(shape, cap_deg):
     return np.repeat((np.abs(texel_latitudes(H)) > 90.0 - cap_deg)[:, None], W, 1)
 
 
-def latitude_table(fit_world, true_world, observed, fit_normals, true_normals, bands=LATITUDE_BANDS):
+def latitude_table(fit_world, true_world, observed, fit_normals, true_normals, bands=LATITUDE_BANDS,
+                   reference=None):
     """The error by latitude band of a lat-long map (row 0 at the pole +90), over the observed
     texels of each band: how much of the band is observed, its height RMSE relative to the
-    spread over all observed texels (after the one gauge offset), its mean normal error. The
-    caps beyond 70 degrees are where the map is singular (p_u -> 0) and texels shrink."""
+    spread over the ``reference`` texels (default: all observed) after the gauge offset taken
+    there, its mean normal error. Pass the headline's texels as the reference so that the
+    bands and the headline share one offset and one spread. The caps beyond 70 degrees are
+    where the map is singular (p_u -> 0) and texels shrink."""
     lat = texel_latitudes(observed.shape[0])
     diff = fit_world - true_world
-    if observed.any():
-        diff = diff - diff[observed].mean()
-        spread = float(true_world[observed].std())
+    ref = observed if reference is None else reference
+    if ref.any():
+        diff = diff - diff[ref].mean()
+        spread = float(true_world[ref].std())
     else:
         spread = 0.0
     err = angular_errors_deg(fit_normals, true_normals)
