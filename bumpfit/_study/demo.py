@@ -40,9 +40,10 @@ class DemoConfig:
     sun_elevation: float = 40.0
     sun_azimuth: float = 60.0
     env_scale: float = 0.3              # the room's radiance against sunsky's outdoor level (README)
-    iterations: int = 400
+    iterations: int = 240
     material_warmup: int = 80
-    polish: int = 240                   # final L-BFGS iterations on the height
+    polish: int = 0                     # final L-BFGS iterations on the height (none: see huber_delta)
+    huber_delta: float = 0.01           # the robust loss's knee, relative to the photographs' mean radiance
     levels: int = 7
     gif_size: int = 384
     gif_frames: int = 8
@@ -104,6 +105,20 @@ def photographs(scene, shots, spp, seed, progress, desc, emitter=None):
     return [render_scene(_in_view(scene, shot), backend="mitsuba", normal_model="tangent", scheme="bilinear",
                          spp=spp, seed=seed * 100003 + k, environment_emitter=emitter)
             for k, shot in enumerate(tqdm(shots, desc=desc, unit="img", disable=not progress))]
+
+
+def demo_fit_config(cfg: DemoConfig, **overrides):
+    """How the demo fits: the shader, a constant albedo, a GGX lobe, the coat's index, the
+    diffuse falloff and the room's brightness recovered with the height; a Huber loss, because a
+    path tracer's noise is heavy-tailed (in the demo's photographs the brightest 1% of the noise,
+    the sun's glints, holds ~90% of its variance, and under L2 those pixels steer the height)."""
+    from .._fit.config import FitConfig
+    H, W = cfg.texels
+    return replace(FitConfig(iterations=cfg.iterations, schedule=((H, W),), normal_model="tangent", scheme="bilinear",
+                             levels=cfg.levels, fit_albedo="constant", fit_specular=True, lobe="ggx", fit_ior=True,
+                             fit_env_scale=True, fit_falloff=True, material_warmup=cfg.material_warmup,
+                             polish_iterations=cfg.polish, loss="huber", huber_delta=cfg.huber_delta,
+                             checkpoint_every=0, env=replace(FitConfig().env, glossy="prefiltered")), **overrides)
 
 
 def fitted_material(base, values: dict):
@@ -168,8 +183,8 @@ def run_demo(args):
     t0 = time.perf_counter()
     init(args.device, args.threads)
     from .._base.backend import array_namespace
-    from .._fit.config import FitConfig
     from .._fit.driver import fit
+    from .._fit.fit_report import report_image_picks
     from .._fit.metrics import texel_normals
     from .._fit.outputs import write_fit_outputs
     from .._render.backends import render_scene
@@ -190,19 +205,15 @@ def run_demo(args):
     targets = photographs(scene, shots, cfg.spp, args.seed, progress, "photographs", emitter)
     render_seconds = time.perf_counter() - t_render
     truth = scene.height.numpy() * cfg.amplitude
-    H, W = cfg.texels
-    fcfg = FitConfig(iterations=cfg.iterations, schedule=((H, W),), normal_model="tangent", scheme="bilinear",
-                     levels=cfg.levels, fit_albedo="constant", fit_specular=True, lobe="ggx", fit_ior=True,
-                     fit_env_scale=True, fit_falloff=True, material_warmup=cfg.material_warmup,
-                     polish_iterations=cfg.polish, checkpoint_every=0,
-                     env=replace(FitConfig().env, glossy="prefiltered"))
+    fcfg = demo_fit_config(cfg)
     # what the fit is told: geometry, cameras, light positions and the room's map; the
     # material (a grey start) and the room's brightness are its unknowns
     start = replace(scene, height=None, target_bsdf=None, material=replace(scene.material, albedo=(0.5, 0.5, 0.5)),
                     environment=env)
     t_fit = time.perf_counter()
     result = fit(start, [s.light for s in shots], targets, cfg.amplitude, fcfg, truth=truth, T=T, progress=progress,
-                 cameras=[s.camera for s in shots], env_rotations=[s.env_rotation @ env.rotation for s in shots])
+                 cameras=[s.camera for s in shots], env_rotations=[s.env_rotation @ env.rotation for s in shots],
+                 render_images=report_image_picks(len(shots)))     # the report shows these; all 36 cost 9 s
     fit_seconds = time.perf_counter() - t_fit
     normals = texel_normals(scene, result.height, "tangent", "bilinear", T)
 

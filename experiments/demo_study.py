@@ -1,0 +1,152 @@
+"""Where the demo's height error comes from, and what the fit's knobs buy on it.
+
+Renders the demo's photographs once (Mitsuba, as `bumpfit demo` does; cached under --cache),
+then runs the demo's fit with overrides of its FitConfig, one variant per --variant, and
+reports per variant: height error, normal error, final loss, fit time, and the height error
+split into a low-pass part (a Gaussian of --lowpass texels) and the rest. ``--at-truth`` adds
+the loss at the true height with the material fitted to it (the height held): if the fit's
+loss is below it, the remaining error is what the photographs' noise and the model's mismatch
+allow, not the optimiser's shortfall.
+
+    .venv/bin/python experiments/demo_study.py --cache /tmp/demo_cache --at-truth \
+        --variant base --variant noise_weight=1 --variant polish=320,material_warmup=40
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+
+def parse_variant(text):
+    """'name' or 'key=value,key=value' (FitConfig fields; 'spp', 'seed', 'lights', 'rings' go to the photographs)."""
+    if text == "base":
+        return {}
+    out, items, depth, start = {}, [], 0, 0
+    for i, ch in enumerate(text + ","):          # split at the commas outside brackets
+        depth += (ch == "[") - (ch == "]")
+        if ch == "," and depth == 0:
+            items.append(text[start:i])
+            start = i + 1
+    for item in items:
+        key, value = item.split("=")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
+def demo_problem(seed, spp, cache, envmap=None, lights=None, rings=None):
+    from bumpfit._base.backend import array_namespace
+    from bumpfit._study.demo import DemoConfig, demo_environment, orange_scene, photographs
+    from bumpfit._scene.turntable import turntable
+    T = array_namespace()
+    cfg = replace(DemoConfig(), spp=spp, lights=lights or DemoConfig.lights, rings=tuple(rings or DemoConfig.rings))
+    env, emitter, _ = demo_environment(cfg, envmap, T)
+    scene = orange_scene(cfg, seed, env.with_frame(scale=cfg.env_scale), T)
+    shots = turntable(scene, cfg.views, cfg.lights, list(cfg.rings))
+    name = f"seed{seed}-spp{spp}-{Path(envmap).stem if envmap else 'sunsky'}{f'-lights{lights}' if lights else ''}{f'-rings{rings}' if rings else ''}.npz"
+    path = Path(cache) / name
+    if path.exists():
+        targets = list(np.load(path)["targets"])
+    else:
+        targets = photographs(scene, shots, cfg.spp, seed, True, "photographs", emitter)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(path, targets=np.stack(targets))
+    return cfg, env, scene, shots, targets, T
+
+
+def fit_config(cfg, **overrides):
+    """The demo's FitConfig with overrides ('env.KEY' for its EnvLightingOptions)."""
+    from bumpfit._study.demo import demo_fit_config
+    base = demo_fit_config(cfg)
+    env_keys = {k[4:]: v for k, v in overrides.items() if k.startswith("env.")}
+    rest = {k: v for k, v in overrides.items() if not k.startswith("env.")}
+    if "schedule" in rest:
+        rest["schedule"] = tuple(tuple(s) for s in rest["schedule"])
+    if "env_blur" in rest:
+        rest["env_blur"] = tuple(rest["env_blur"])
+    return replace(base, env=replace(base.env, **env_keys), **rest)
+
+
+def split_error(fit_world, truth, observed, sigma):
+    """RMSE / spread of the gauge-aligned error, of its Gaussian low-pass and of the rest."""
+    from scipy.ndimage import gaussian_filter
+    diff = fit_world - truth
+    diff = diff - diff[observed].mean()
+    spread = truth[observed].std()
+    w = observed.astype(float)
+    # a masked low-pass: blur the error and the mask alike, so unobserved texels do not leak in
+    low = gaussian_filter(diff * w, sigma, mode=("nearest", "wrap")) / np.maximum(
+        gaussian_filter(w, sigma, mode=("nearest", "wrap")), 1e-6)
+    rms = lambda a: float(np.sqrt(np.mean(a[observed] ** 2)) / spread)
+    return {"total": rms(diff), "lowpass": rms(low), "rest": rms(diff - low)}
+
+
+def run_variant(name, overrides, cache, lowpass, seed0, spp0, envmap):
+    from bumpfit._fit.driver import fit
+    seed, spp, lights = overrides.pop("seed", seed0), overrides.pop("spp", spp0), overrides.pop("lights", None)
+    cfg, env, scene, shots, targets, T = demo_problem(seed, spp, cache, envmap, lights, overrides.pop("rings", None))
+    fcfg = fit_config(cfg, **overrides)
+    truth = scene.height.numpy() * cfg.amplitude
+    start = replace(scene, height=None, target_bsdf=None, material=replace(scene.material, albedo=(0.5, 0.5, 0.5)),
+                    environment=env)
+    t0 = time.perf_counter()
+    result = fit(start, [s.light for s in shots], targets, cfg.amplitude, fcfg, truth=truth, T=T, progress=False,
+                 cameras=[s.camera for s in shots], env_rotations=[s.env_rotation @ env.rotation for s in shots])
+    seconds = time.perf_counter() - t0
+    m = result.metrics
+    row = {"variant": name, "seed": seed, "spp": spp, "height_rel_rmse": m["height_rel_rmse"],
+           "normal_mae_deg": m["normal_mae_deg"], "observed_fraction": m["observed_fraction"],
+           "final_loss": m["final_loss"], "fit_seconds": seconds,
+           "error_split": split_error(result.height, truth, result.observed, lowpass),
+           "bands": [(b["band_deg"], round(b["height_rel_rmse"] or -1, 3)) for b in m["latitude_bands"]],
+           "trace": [(r["iteration"], r["height_rel_rmse"]) for r in result.log if r.get("height_rel_rmse") is not None][::4]}
+    return row, (cfg, env, scene, shots, targets, T, fcfg, truth, start)
+
+
+def loss_at_truth(problem_parts, iterations=150):
+    """The loss with the height held at the truth and the material fitted to it (Adam on the
+    material alone: the height's step is ~0)."""
+    from bumpfit._fit.driver import fit
+    cfg, env, scene, shots, targets, T, fcfg, truth, start = problem_parts
+    held = replace(fcfg, iterations=iterations, polish_iterations=0, material_warmup=iterations,
+                   lr=1e-9, material_lr_scale=fcfg.lr * fcfg.material_lr_scale / 1e-9)
+    r = fit(start, [s.light for s in shots], targets, cfg.amplitude, held, truth=truth, T=T, progress=False,
+            cameras=[s.camera for s in shots], env_rotations=[s.env_rotation @ env.rotation for s in shots],
+            start_height=truth)
+    return {"loss_at_truth": r.metrics["final_loss"], "height_rel_rmse_held": r.metrics["height_rel_rmse"]}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--cache", default="/tmp/demo_cache")
+    ap.add_argument("--variant", action="append", default=None)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--spp", type=int, default=128)
+    ap.add_argument("--envmap", default=None)
+    ap.add_argument("--lowpass", type=float, default=4.0, help="the low-pass Gaussian's sigma, texels")
+    ap.add_argument("--at-truth", action="store_true")
+    ap.add_argument("--out", default=None, help="append each row to this JSON-lines file")
+    args = ap.parse_args()
+    from bumpfit._base.backend import init
+    init("cpu", None)
+    parts = None
+    for text in args.variant or ["base"]:
+        row, parts = run_variant(text, parse_variant(text), args.cache, args.lowpass, args.seed, args.spp, args.envmap)
+        print(json.dumps(row), flush=True)
+        if args.out:
+            with open(args.out, "a") as f:
+                f.write(json.dumps(row) + "\n")
+    if args.at_truth and parts is not None:
+        print(json.dumps(loss_at_truth(parts)), flush=True)
+
+
+if __name__ == "__main__":
+    main()
