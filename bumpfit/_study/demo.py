@@ -33,7 +33,7 @@ class DemoConfig:
     albedo: tuple = (0.85, 0.38, 0.06)
     alpha: float = 0.15                 # roughplastic's GGX roughness
     coat_ior: float = 1.49
-    rings: tuple = (-25.0, 5.0, 35.0)   # camera elevations of the turntable plan
+    rings: tuple = (-25.0, 10.0, 45.0)  # camera elevations of the turntable plan (README: why these)
     views: int = 4                      # azimuths per ring
     lights: int = 3                     # lights of the rig per view
     spp: int = 128                      # Mitsuba samples per pixel, per pass
