@@ -118,6 +118,7 @@ def demo_fit_config(cfg: DemoConfig, **overrides):
                              levels=cfg.levels, fit_albedo="constant", fit_specular=True, lobe="ggx", fit_ior=True,
                              fit_env_scale=True, fit_falloff=True, material_warmup=cfg.material_warmup,
                              polish_iterations=cfg.polish, loss="huber", huber_delta=cfg.huber_delta,
+                             lr_decay=True,       # at a fixed step Adam's last 100 steps oscillated (loss x2)
                              checkpoint_every=0, env=replace(FitConfig().env, glossy="prefiltered")), **overrides)
 
 
