@@ -9,7 +9,7 @@ loss is below it, the remaining error is what the photographs' noise and the mod
 allow, not the optimiser's shortfall.
 
     .venv/bin/python experiments/demo_study.py --cache /tmp/demo_cache --at-truth \
-        --variant base --variant noise_weight=1 --variant polish=320,material_warmup=40
+        --variant base --variant huber_delta=0.02 --variant "rings=[-25,5,35],lr_decay=false"
 """
 
 from __future__ import annotations
