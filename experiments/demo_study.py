@@ -44,14 +44,13 @@ def parse_variant(text):
 
 def demo_problem(seed, spp, cache, envmap=None, lights=None, rings=None):
     from bumpfit._base.backend import array_namespace
-    from bumpfit._study.demo import DemoConfig, demo_environment, orange_scene, photographs
-    from bumpfit._scene.turntable import turntable
+    from bumpfit._study.demo import DemoConfig, demo_plan, photographs
     T = array_namespace()
     cfg = replace(DemoConfig(), spp=spp, lights=lights or DemoConfig.lights, rings=tuple(rings or DemoConfig.rings))
-    env, emitter, _ = demo_environment(cfg, envmap, T)
-    scene = orange_scene(cfg, seed, env.with_frame(scale=cfg.env_scale), T)
-    shots = turntable(scene, cfg.views, cfg.lights, list(cfg.rings))
-    name = f"seed{seed}-spp{spp}-{Path(envmap).stem if envmap else 'sunsky'}{f'-lights{lights}' if lights else ''}{f'-rings{rings}' if rings else ''}.npz"
+    env, emitter, _, scene, shots = demo_plan(cfg, seed, envmap, T)
+    # the cache's name carries the whole plan: a changed default must not reuse other photographs
+    plan = f"{cfg.views}v{cfg.lights}l-rings{'_'.join(f'{r:g}' for r in cfg.rings)}"
+    name = f"seed{seed}-spp{spp}-{Path(envmap).stem if envmap else 'sunsky'}-{plan}.npz"
     path = Path(cache) / name
     if path.exists():
         targets = list(np.load(path)["targets"])
@@ -78,9 +77,8 @@ def fit_config(cfg, **overrides):
 def split_error(fit_world, truth, observed, sigma):
     """RMSE / spread of the gauge-aligned error, of its Gaussian low-pass and of the rest."""
     from scipy.ndimage import gaussian_filter
-    diff = fit_world - truth
-    diff = diff - diff[observed].mean()
-    spread = truth[observed].std()
+    from bumpfit._fit.metrics import gauge_aligned
+    diff, spread = gauge_aligned(fit_world, truth, observed)
     w = observed.astype(float)
     # a masked low-pass: blur the error and the mask alike, so unobserved texels do not leak in
     low = gaussian_filter(diff * w, sigma, mode=("nearest", "wrap")) / np.maximum(
@@ -90,16 +88,13 @@ def split_error(fit_world, truth, observed, sigma):
 
 
 def run_variant(name, overrides, cache, lowpass, seed0, spp0, envmap):
-    from bumpfit._fit.driver import fit
+    from bumpfit._study.demo import fit_photographs
     seed, spp, lights = overrides.pop("seed", seed0), overrides.pop("spp", spp0), overrides.pop("lights", None)
     cfg, env, scene, shots, targets, T = demo_problem(seed, spp, cache, envmap, lights, overrides.pop("rings", None))
     fcfg = fit_config(cfg, **overrides)
     truth = scene.height.numpy() * cfg.amplitude
-    start = replace(scene, height=None, target_bsdf=None, material=replace(scene.material, albedo=(0.5, 0.5, 0.5)),
-                    environment=env)
     t0 = time.perf_counter()
-    result = fit(start, [s.light for s in shots], targets, cfg.amplitude, fcfg, truth=truth, T=T, progress=False,
-                 cameras=[s.camera for s in shots], env_rotations=[s.env_rotation @ env.rotation for s in shots])
+    _, result = fit_photographs(scene, env, shots, targets, truth, cfg, fcfg, T, progress=False)
     seconds = time.perf_counter() - t0
     m = result.metrics
     row = {"variant": name, "seed": seed, "spp": spp, "height_rel_rmse": m["height_rel_rmse"],
@@ -108,19 +103,17 @@ def run_variant(name, overrides, cache, lowpass, seed0, spp0, envmap):
            "error_split": split_error(result.height, truth, result.observed, lowpass),
            "bands": [(b["band_deg"], round(b["height_rel_rmse"] or -1, 3)) for b in m["latitude_bands"]],
            "trace": [(r["iteration"], r["height_rel_rmse"]) for r in result.log if r.get("height_rel_rmse") is not None][::4]}
-    return row, (cfg, env, scene, shots, targets, T, fcfg, truth, start)
+    return row, (cfg, env, scene, shots, targets, T, fcfg, truth)
 
 
 def loss_at_truth(problem_parts, iterations=150):
     """The loss with the height held at the truth and the material fitted to it (Adam on the
     material alone: the height's step is ~0)."""
-    from bumpfit._fit.driver import fit
-    cfg, env, scene, shots, targets, T, fcfg, truth, start = problem_parts
+    from bumpfit._study.demo import fit_photographs
+    cfg, env, scene, shots, targets, T, fcfg, truth = problem_parts
     held = replace(fcfg, iterations=iterations, polish_iterations=0, material_warmup=iterations,
                    lr=1e-9, material_lr_scale=fcfg.lr * fcfg.material_lr_scale / 1e-9)
-    r = fit(start, [s.light for s in shots], targets, cfg.amplitude, held, truth=truth, T=T, progress=False,
-            cameras=[s.camera for s in shots], env_rotations=[s.env_rotation @ env.rotation for s in shots],
-            start_height=truth)
+    _, r = fit_photographs(scene, env, shots, targets, truth, cfg, held, T, progress=False, start_height=truth)
     return {"loss_at_truth": r.metrics["final_loss"], "height_rel_rmse_held": r.metrics["height_rel_rmse"]}
 
 

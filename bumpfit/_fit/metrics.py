@@ -8,13 +8,20 @@ from .._scene.height import HeightField
 from .._scene.normals import angular_errors_deg, perturbed_normal
 
 
+def gauge_aligned(fit_world, true_world, mask):
+    """(fit - truth with its mean over ``mask`` removed, the truth's spread over ``mask``): the
+    height's offset is invisible to the images, so every height error is measured this way."""
+    diff = fit_world - true_world
+    if not mask.any():
+        return diff, 0.0
+    return diff - diff[mask].mean(), float(true_world[mask].std())
+
+
 def height_metrics(fit_world, true_world, observed, normal_fn=None):
     """height_rel_rmse and the gauge-aligned error map over observed texels."""
     if not observed.any():
         return {"height_rel_rmse": None, "observed_fraction": 0.0}
-    diff = fit_world - true_world
-    diff = diff - diff[observed].mean()
-    spread = true_world[observed].std()
+    diff, spread = gauge_aligned(fit_world, true_world, observed)
     rel = float(np.sqrt(np.mean(diff[observed] ** 2)) / spread) if spread > 0 else None
     return {"height_rel_rmse": rel, "observed_fraction": float(observed.mean())}
 
@@ -59,13 +66,7 @@ def latitude_table(fit_world, true_world, observed, fit_normals, true_normals, b
     bands and the headline share one offset and one spread. The caps beyond 70 degrees are
     where the map is singular (p_u -> 0) and texels shrink."""
     lat = texel_latitudes(observed.shape[0])
-    diff = fit_world - true_world
-    ref = observed if reference is None else reference
-    if ref.any():
-        diff = diff - diff[ref].mean()
-        spread = float(true_world[ref].std())
-    else:
-        spread = 0.0
+    diff, spread = gauge_aligned(fit_world, true_world, observed if reference is None else reference)
     err = angular_errors_deg(fit_normals, true_normals)
     rows = []
     for hi, lo in bands:

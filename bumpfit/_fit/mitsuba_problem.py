@@ -27,11 +27,14 @@ class MitsubaProblem(Objective):
         self.hits = trace(scene, T, 1)             # same geometry: the observed mask is shared
         self.targets = [T.Float(np.ascontiguousarray(img, dtype=np.float32).ravel()) for img in targets]
         self.n_values = targets[0].size * len(targets)
-        # Huber's knee relative to the targets' mean radiance over the surface's pixels
-        on = np.array(self.hits.hit, dtype=bool)
-        mean = float(np.mean([np.asarray(img, np.float64)[..., :3].reshape(-1, 3)[on].mean() for img in targets])) \
-            if on.any() else 1.0
-        self.huber_delta = cfg.huber_delta * max(mean, 1e-12)
+        # Huber's knee relative to the targets' mean radiance over the surface's pixels (only the
+        # Huber loss reads it)
+        self.huber_delta = None
+        if cfg.loss == "huber":
+            on = np.array(self.hits.hit, dtype=bool)
+            mean = float(np.mean([np.asarray(img, np.float64)[..., :3].reshape(-1, 3)[on].mean()
+                                  for img in targets])) if on.any() else 1.0
+            self.huber_delta = cfg.huber_delta * max(mean, 1e-12)
         self.integrator = "path" if scene.environment is not None else "direct"
         self._scenes = {}
         self.evaluations = 0
@@ -76,7 +79,10 @@ class MitsubaProblem(Objective):
 
     def render_numpy(self, values, shape, material=None, env_scale=None, only=None):
         imgs = [self.to_numpy(img) for img in self.render(values, shape, material)]
-        return imgs if only is None else [img if k in set(only) else None for k, img in enumerate(imgs)]
+        if only is None:
+            return imgs
+        wanted = set(only)
+        return [img if k in wanted else None for k, img in enumerate(imgs)]
 
     def observation(self, shape, policy):
         from .observe import observed_mask

@@ -196,10 +196,12 @@ class ShaderProblem(Objective):
         # normalised as before compaction: per whole pixel (surface or background), image and channel
         self.n_values = max(sum(float(v.samples.whole_pixels) * len(v.images) for v in self.views), 1.0) * 3
         # Huber's knee in radiance: relative to the targets' mean over the loss's lanes, so that
-        # it follows the photographs' exposure
-        lane_sum = sum(float(dr.sum(dr.sum(t))[0]) for v in self.views for t in v.targets)
-        lanes = sum(3.0 * v.samples.surface_pixels * len(v.images) for v in self.views)
-        self.huber_delta = cfg.huber_delta * max(lane_sum / max(lanes, 1.0), 1e-12)
+        # it follows the photographs' exposure (only the Huber loss reads it)
+        self.huber_delta = None
+        if cfg.loss == "huber":
+            lane_sum = sum(float(dr.sum(dr.sum(t))[0]) for v in self.views for t in v.targets)
+            lanes = sum(3.0 * v.samples.surface_pixels * len(v.images) for v in self.views)
+            self.huber_delta = cfg.huber_delta * max(lane_sum / max(lanes, 1.0), 1e-12)
 
     def _trace(self, scene):
         hits = trace(scene, self.T, self.cfg.supersample)

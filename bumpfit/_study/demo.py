@@ -122,6 +122,28 @@ def demo_fit_config(cfg: DemoConfig, **overrides):
                              checkpoint_every=0, env=replace(FitConfig().env, glossy="prefiltered")), **overrides)
 
 
+def demo_plan(cfg: DemoConfig, seed: int, envmap, T):
+    """The true orange and its turntable plan: (the room's map, the emitter lighting the
+    photographs or None, the room's description, the true scene, the shots)."""
+    from .._scene.turntable import turntable
+    env, emitter, env_what = demo_environment(cfg, envmap, T)
+    # the photographs' room is the map at the plan's brightness; the fit starts from the map's own
+    scene = orange_scene(cfg, seed, env.with_frame(scale=cfg.env_scale), T)
+    return env, emitter, env_what, scene, turntable(scene, cfg.views, cfg.lights, list(cfg.rings))
+
+
+def fit_photographs(scene, env, shots, targets, truth, cfg: DemoConfig, fcfg, T, progress=True, **options):
+    """The demo's fit of the photographs: (the scene the fit starts from, its FitResult). What
+    the fit is told: geometry, cameras, light positions and the room's map; the material (a
+    grey start) and the room's brightness are its unknowns. ``options`` go to fit()."""
+    from .._fit.driver import fit
+    start = replace(scene, height=None, target_bsdf=None, material=replace(scene.material, albedo=(0.5, 0.5, 0.5)),
+                    environment=env)
+    return start, fit(start, [s.light for s in shots], targets, cfg.amplitude, fcfg, truth=truth, T=T,
+                      progress=progress, cameras=[s.camera for s in shots],
+                      env_rotations=[s.env_rotation @ env.rotation for s in shots], **options)
+
+
 def fitted_material(base, values: dict):
     """The recovered material as a Material the shader renders."""
     return replace(base, albedo=tuple(float(a) for a in values["albedo"]), ks=values.get("ks", base.ks),
@@ -184,20 +206,15 @@ def run_demo(args):
     t0 = time.perf_counter()
     init(args.device, args.threads)
     from .._base.backend import array_namespace
-    from .._fit.driver import fit
     from .._fit.fit_report import report_image_picks
     from .._fit.metrics import texel_normals
     from .._fit.outputs import write_fit_outputs
     from .._render.backends import render_scene
     from .._scene.height import HeightField
-    from .._scene.turntable import turntable
     from .._base.files import write_exr, write_json
     T = array_namespace()
     progress = not args.no_progress
-    env, emitter, env_what = demo_environment(cfg, args.envmap, T)
-    # the photographs' room is the map at the plan's brightness; the fit starts from the map's own
-    scene = orange_scene(cfg, args.seed, env.with_frame(scale=cfg.env_scale), T)
-    shots = turntable(scene, cfg.views, cfg.lights, list(cfg.rings))
+    env, emitter, env_what, scene, shots = demo_plan(cfg, args.seed, args.envmap, T)
     print(f"bumpfit demo: an orange (seed {args.seed}) photographed by Mitsuba on a turntable, "
           f"{len(cfg.rings)} rings x {cfg.views} views x {cfg.lights} lights = {len(shots)} images of "
           f"{cfg.image}x{cfg.image} at {cfg.spp} spp; room: {env_what} -> {out}/")
@@ -206,15 +223,9 @@ def run_demo(args):
     targets = photographs(scene, shots, cfg.spp, args.seed, progress, "photographs", emitter)
     render_seconds = time.perf_counter() - t_render
     truth = scene.height.numpy() * cfg.amplitude
-    fcfg = demo_fit_config(cfg)
-    # what the fit is told: geometry, cameras, light positions and the room's map; the
-    # material (a grey start) and the room's brightness are its unknowns
-    start = replace(scene, height=None, target_bsdf=None, material=replace(scene.material, albedo=(0.5, 0.5, 0.5)),
-                    environment=env)
     t_fit = time.perf_counter()
-    result = fit(start, [s.light for s in shots], targets, cfg.amplitude, fcfg, truth=truth, T=T, progress=progress,
-                 cameras=[s.camera for s in shots], env_rotations=[s.env_rotation @ env.rotation for s in shots],
-                 render_images=report_image_picks(len(shots)))     # the report shows these; all 36 cost 9 s
+    start, result = fit_photographs(scene, env, shots, targets, truth, cfg, demo_fit_config(cfg), T, progress,
+                                    render_images=report_image_picks(len(shots)))   # the report shows these; all 36 cost 9 s
     fit_seconds = time.perf_counter() - t_fit
     normals = texel_normals(scene, result.height, "tangent", "bilinear", T)
 
