@@ -291,6 +291,7 @@ class ShaderProblem(Objective):
                 split.append(None)
                 continue
             S, R = self.pixel_radiance(view, self._with(view, values, shape, material, env_scale), split=True)
+            dr.eval(S, R)       # one kernel per view: each reduction below would recompute them
             split.append((S, R))
             for k, (s_k, r_k, t_k) in enumerate(zip(S, R, view.targets)):
                 w_k = view.weights[k] if view.weights is not None else 1.0
