@@ -8,7 +8,7 @@ from ._base.errors import BumpfitError
 
 
 def add_fit_options(p, positive_int, finite_float, iterations):
-    from ._fit.config import FitConfig
+    from ._fit.config import PIXEL_AREA, FitConfig
     from ._scene.scene import LOBES
     d = FitConfig()
     p.add_argument("--optimizer", choices=("adam", "lbfgs", "ncg"), default=d.optimizer,
@@ -67,6 +67,9 @@ def add_fit_options(p, positive_int, finite_float, iterations):
                         f"(default {d.min_view_cos})")
     p.add_argument("--supersample", type=positive_int, default=d.supersample, metavar="N",
                    help=f"shader: N x N samples per pixel, as the targets' pixels average their area (default {d.supersample})")
+    p.add_argument("--pixel-area", choices=PIXEL_AREA, default=d.pixel_area,
+                   help="shader: corrected = each pixel's area mean to second order from its neighbours "
+                        f"(about 1.5x an iteration; README: against --supersample) (default {d.pixel_area})")
     p.add_argument("--env-glossy", choices=("prefiltered", "sampled", "quadrature"), default=d.env.glossy,
                    help=f"how the shader integrates the environment's glossy reflection (default {d.env.glossy}; README)")
     p.add_argument("--env-samples", type=positive_int, default=d.env.glossy_samples,
@@ -99,7 +102,7 @@ def config_from_args(args, height_shape, normal_model, scheme, material_known=Tr
     return FitConfig(optimizer=args.optimizer, iterations=args.iterations, schedule=schedule, lr=args.lr,
                      smoothness=args.smoothness, loss=args.loss, huber_delta=args.huber_delta, shared_weight=args.shared_weight, backend=args.backend,
                      normal_model=args.normal_model or normal_model, scheme=args.scheme or scheme,
-                     spp=args.spp, supersample=args.supersample, min_view_cos=args.min_view_cos, material_warmup=args.material_warmup, lobe=args.lobe or ("ggx" if unknown else FitConfig.lobe), checkpoint_every=args.checkpoint_every, levels=args.levels,
+                     spp=args.spp, supersample=args.supersample, pixel_area=args.pixel_area, min_view_cos=args.min_view_cos, material_warmup=args.material_warmup, lobe=args.lobe or ("ggx" if unknown else FitConfig.lobe), checkpoint_every=args.checkpoint_every, levels=args.levels,
                      fit_albedo=args.fit_albedo if (args.fit_albedo != "none" or not unknown) else "constant",
                      fit_specular=args.fit_specular or unknown, fit_ior=args.fit_ior or unknown,
                      fit_env_scale=args.fit_env_scale or (unknown and environment),

@@ -122,12 +122,15 @@ def main():
     ap.add_argument("--cache", default="/tmp/demo_cache")
     ap.add_argument("--variant", action="append", default=None)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--spp", type=int, default=128)
+    ap.add_argument("--spp", type=int, default=None, help="the photographs' samples per pixel (default: the demo's)")
     ap.add_argument("--envmap", default=None)
     ap.add_argument("--lowpass", type=float, default=4.0, help="the low-pass Gaussian's sigma, texels")
     ap.add_argument("--at-truth", action="store_true")
     ap.add_argument("--out", default=None, help="append each row to this JSON-lines file")
     args = ap.parse_args()
+    if args.spp is None:
+        from bumpfit._study.demo import DemoConfig
+        args.spp = DemoConfig.spp
     from bumpfit._base.backend import init
     init("cpu", None)
     parts = None

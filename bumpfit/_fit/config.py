@@ -20,6 +20,9 @@ OPTIMIZERS = ("adam", "lbfgs", "ncg")
 LOSSES = ("l2", "l1", "huber")
 
 
+PIXEL_AREA = ("centre", "corrected")
+
+
 @dataclass
 class FitConfig:
     optimizer: str = "adam"
@@ -49,6 +52,8 @@ class FitConfig:
     scheme: str = "bilinear"
     backend: str = "shader"
     supersample: int = 1
+    pixel_area: str = "centre"            # shader: the samples as they are, or "corrected" to the pixel's area mean
+                                          # to second order from the neighbouring pixels (ShaderProblem, README)
     spp: int = 4                          # Mitsuba backend samples per pixel
     checkpoint_every: int = 25
     observe: ObservePolicy = field(default_factory=ObservePolicy)
@@ -87,6 +92,10 @@ class FitConfig:
             raise BumpfitError("env_blur needs one blur (degrees, >= 0) per stage of the schedule")
         if self.env_blur and self.backend != "shader":
             raise BumpfitError("env_blur (a continuation) is implemented for the shader backend only")
+        if self.pixel_area not in PIXEL_AREA:
+            raise BumpfitError(f"--pixel-area must be one of {', '.join(PIXEL_AREA)}, got {self.pixel_area!r}")
+        if self.pixel_area != "centre" and self.backend != "shader":
+            raise BumpfitError("--pixel-area corrected is implemented for the shader backend only")
         if not (self.huber_delta > 0 and np.isfinite(self.huber_delta)):
             raise BumpfitError(f"--huber-delta must be > 0, got {self.huber_delta}")
         if self.levels < 1:

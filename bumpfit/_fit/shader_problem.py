@@ -63,6 +63,41 @@ class ViewSamples:
     samples: list               # Hits, one per sub-sample, each of width len(pixels)
     surface_pixels: int         # whole surface pixels (the lanes)
     whole_pixels: int           # whole pixels, surface or background (the loss's normaliser)
+    neighbours: list = None     # UInt per direction (left, right, up, down): the lane of each lane's
+                                # neighbouring pixel, or the lane itself where that pixel is no lane
+
+
+def _lane_neighbours_np(pixels, width, height):
+    """For lanes at flat pixel indices ``pixels``: the lane index of each one's left, right,
+    upper and lower neighbour, the lane's own index where the neighbour is not a lane."""
+    lane_of = np.full(width * height, -1, np.int64)
+    lane_of[pixels] = np.arange(len(pixels))
+    col, row = pixels % width, pixels // width
+    own = np.arange(len(pixels))
+    out = []
+    for dc, dr_ in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+        c, r = col + dc, row + dr_
+        inside = (c >= 0) & (c < width) & (r >= 0) & (r < height)
+        lane = np.where(inside, lane_of[np.clip(r, 0, height - 1) * width + np.clip(c, 0, width - 1)], -1)
+        out.append(np.where(lane >= 0, lane, own))
+    return out
+
+
+def lane_neighbours(pixels, width, height, T):
+    """_lane_neighbours_np as opaque Dr.Jit indices (kernel inputs a frozen loss may read)."""
+    out = [T.UInt(idx.astype(np.uint32)) for idx in _lane_neighbours_np(pixels, width, height)]
+    dr.make_opaque(out)
+    return out
+
+
+def area_corrected(value, neighbours, weight):
+    """A pixel's average over its area from samples at pixel centres, to second order: the
+    area mean of f is f + h^2/24 (f_xx + f_yy) for a pixel of side h, and the five-point
+    Laplacian over the neighbouring lanes gives h^2 (f_xx + f_yy) (``weight`` = 1/24 for one
+    sample per pixel, 1/(24 s^2) for s x s sub-samples). A missing neighbour adds nothing."""
+    T = type(value)         # (``value`` evaluated: gathering from an expression recomputes it per neighbour)
+    total = sum((dr.gather(T, value, idx) for idx in neighbours[1:]), dr.gather(T, value, neighbours[0]))
+    return value + weight * (total - 4.0 * value)
 
 
 def view_samples(hits, camera, T, pixel_mask=None, min_view_cos=0.0) -> ViewSamples:
@@ -92,7 +127,8 @@ def view_samples(hits, camera, T, pixel_mask=None, min_view_cos=0.0) -> ViewSamp
         dr.make_opaque(hit, pixel_id)   # evaluated: a frozen loss captures them
         samples.append(Hits(d=d, hit=hit, sp=sub, supersample=1, width=len(pixels), height=1,
                             samples_per_pixel=n, pixel_id=pixel_id, sub_sample=s))
-    return ViewSamples(pixels=pixels, samples=samples, surface_pixels=len(pixels), whole_pixels=int(whole.sum()))
+    return ViewSamples(pixels=pixels, samples=samples, surface_pixels=len(pixels), whole_pixels=int(whole.sum()),
+                       neighbours=lane_neighbours(pixels, camera.width, camera.height, T))
 
 
 def _broadcast(v, width, T):
@@ -173,8 +209,10 @@ class ShaderProblem(Objective):
             hits = self._trace(vscene)                      # full frame, only to pick the lanes
             samples = view_samples(hits, cam, T, pixel_mask, cfg.min_view_cos)
             idx = samples.pixels
-            tg = [T.Array3(*(T.Float(np.ascontiguousarray(targets[k].reshape(-1, 3)[idx, c])) for c in range(3)))
-                  for k in images]
+            lanes = [np.asarray(targets[k], np.float32).reshape(-1, 3)[idx] for k in images]
+            # (correcting the targets instead, t - h^2/24 lap(t) once, would cost nothing per
+            # iteration, but it amplifies their noise 1.37x in variance and helped far less: README)
+            tg = [T.Array3(*(T.Float(np.ascontiguousarray(t[:, c])) for c in range(3))) for t in lanes]
             dr.make_opaque(tg)
             weights = None
             if cfg.noise_weight > 0:
@@ -335,6 +373,12 @@ class ShaderProblem(Objective):
                 images = [albedo * s_k + r_k for s_k, r_k in zip(S, R)]
             else:
                 images = self.pixel_radiance(view, self._with(view, values, shape, material, env_scale))
+            if cfg.pixel_area == "corrected":
+                # the images' area means (the albedo above was solved from the centres: a
+                # second-order difference, and half the gathers)
+                dr.eval(images)     # all in one kernel: each gather would otherwise recompute them
+                w = 1.0 / (24.0 * cfg.supersample ** 2)
+                images = [area_corrected(img, view.samples.neighbours, w) for img in images]
             for k, r in enumerate(self.residuals(images, view.targets)):
                 term = 0.0
                 for c in range(3):

@@ -50,15 +50,18 @@ def camera_rays(camera, T, supersample: int = 1):
     x = (px + (sx + 0.5) / ss) / W * 2 - 1            # [-1, 1], left to right
     y = (py + (sy + 0.5) / ss) / H * 2 - 1            # [-1, 1], top to bottom
     f, r, u = camera.basis()
-    F, R, U = T.vec3(f), T.vec3(r), T.vec3(u)
+    # opaque kernel inputs, not literals: renders from other cameras of the same size (a
+    # turntable's frames) reuse one compiled kernel
+    F, R, U, origin = T.vec3(f), T.vec3(r), T.vec3(u), T.vec3(camera.origin)
+    dr.make_opaque(F, R, U, origin)
     aspect = H / W
     if camera.orthographic:
         s = camera.ortho_half_width
-        o = T.vec3(camera.origin) + (x * s) * R - (y * s * aspect) * U
+        o = origin + (x * s) * R - (y * s * aspect) * U
         return o, F + dr.zeros(T.Array3, dr.width(x))
     t = math.tan(math.radians(camera.fov) / 2)
     d = dr.normalize(F + (x * t) * R - (y * t * aspect) * U)
-    return T.vec3(camera.origin) + dr.zeros(T.Array3, dr.width(x)), d
+    return origin + dr.zeros(T.Array3, dr.width(x)), d
 
 
 def trace(scene, T, supersample: int = 1) -> Hits:

@@ -36,11 +36,12 @@ class DemoConfig:
     rings: tuple = (-25.0, 10.0, 45.0)  # camera elevations of the turntable plan (README: why these)
     views: int = 4                      # azimuths per ring
     lights: int = 3                     # lights of the rig per view
-    spp: int = 128                      # Mitsuba samples per pixel, per pass
+    spp: int = 256                      # Mitsuba samples per pixel, per pass (README: what 128 and 1024 give)
     sun_elevation: float = 40.0
     sun_azimuth: float = 60.0
     env_scale: float = 0.3              # the room's radiance against sunsky's outdoor level (README)
-    iterations: int = 240
+    iterations: int = 400
+    lr: float = 0.03                    # Adam's first step, decaying to a tenth
     material_warmup: int = 80
     polish: int = 0                     # final L-BFGS iterations on the height (none: see huber_delta)
     huber_delta: float = 0.01           # the robust loss's knee, relative to the photographs' mean radiance
@@ -114,7 +115,7 @@ def demo_fit_config(cfg: DemoConfig, **overrides):
     the sun's glints, holds ~90% of its variance, and under L2 those pixels steer the height)."""
     from .._fit.config import FitConfig
     H, W = cfg.texels
-    return replace(FitConfig(iterations=cfg.iterations, schedule=((H, W),), normal_model="tangent", scheme="bilinear",
+    return replace(FitConfig(iterations=cfg.iterations, lr=cfg.lr, schedule=((H, W),), normal_model="tangent", scheme="bilinear",
                              levels=cfg.levels, fit_albedo="constant", fit_specular=True, lobe="ggx", fit_ior=True,
                              fit_env_scale=True, fit_falloff=True, material_warmup=cfg.material_warmup,
                              polish_iterations=cfg.polish, loss="huber", huber_delta=cfg.huber_delta,
@@ -160,7 +161,22 @@ def gif_shots(scene, cfg: DemoConfig):
     return [shots[k * cfg.gif_frames + k] for k in range(cfg.gif_frames)]
 
 
-def baked_texture(scene, T):
+def recovered_frames(recovered, frames, env_options, T, supersample=2):
+    """The recovered orange in each frame of the animation, by the shader with the fit's own
+    environment model (``env_options``). The light's vectors are opaque kernel inputs (and so
+    are the camera's, see camera_rays): the frames share one compiled kernel."""
+    from .._fit.shader_problem import device_light
+    from .._render.shader import render, to_numpy
+    out = []
+    for shot in frames:
+        scene = _in_view(recovered, shot)
+        img, = render(scene, supersample=supersample, lights=[device_light(shot.light, T)], T=T,
+                      env_options=env_options)
+        out.append(to_numpy(img, scene.camera))
+    return out
+
+
+def baked_texture(scene, T, env_options=None):
     """The texture-mapping alternative: the shading under the scene's light baked into a colour
     texture over (u, v) once, seen from the scene's camera."""
     from .._render.shader import Hits, shade, shade_normals, environment_term
@@ -173,7 +189,7 @@ def baked_texture(scene, T):
     hits = Hits(d=d, hit=dr.full(T.Bool, True, H * W), sp=sp, supersample=1, width=W, height=H)
     normal, _ = shade_normals(scene, hits, T, "tangent", "bicubic")
     radiance = shade(scene, hits, normal, scene.lights[0], T)
-    env = environment_term(scene, hits, normal, T)
+    env = environment_term(scene, hits, normal, T, env_options)
     if env is not None:
         radiance = radiance + env
     return np.stack([np.array(c) for c in radiance], -1).reshape(H, W, 3)
@@ -209,7 +225,6 @@ def run_demo(args):
     from .._fit.fit_report import report_image_picks
     from .._fit.metrics import texel_normals
     from .._fit.outputs import write_fit_outputs
-    from .._render.backends import render_scene
     from .._scene.height import HeightField
     from .._base.files import write_exr, write_json
     T = array_namespace()
@@ -224,7 +239,8 @@ def run_demo(args):
     render_seconds = time.perf_counter() - t_render
     truth = scene.height.numpy() * cfg.amplitude
     t_fit = time.perf_counter()
-    start, result = fit_photographs(scene, env, shots, targets, truth, cfg, demo_fit_config(cfg), T, progress,
+    fcfg = demo_fit_config(cfg)
+    start, result = fit_photographs(scene, env, shots, targets, truth, cfg, fcfg, T, progress,
                                     render_images=report_image_picks(len(shots)))   # the report shows these; all 36 cost 9 s
     fit_seconds = time.perf_counter() - t_fit
     normals = texel_normals(scene, result.height, "tangent", "bilinear", T)
@@ -236,10 +252,9 @@ def run_demo(args):
     recovered = replace(start, height=HeightField(result.height / cfg.amplitude, scale=cfg.amplitude, T=T),
                         material=fitted_material(start.material, result.material),
                         environment=env.with_frame(scale=result.material.get("env_scale", 1.0)))
-    fits = [render_scene(_in_view(recovered, s), backend="shader", spp=4) for s in
-            tqdm(frames, desc="recovered", unit="img", disable=not progress)]
+    fits = recovered_frames(recovered, tqdm(frames, desc="recovered", unit="img", disable=not progress), fcfg.env, T)
     baked_scene = _in_view(recovered, frames[0])
-    texture = baked_texture(baked_scene, T)
+    texture = baked_texture(baked_scene, T, fcfg.env)
     baked = [render_baked(_in_view(replace(recovered, lights=[frames[0].light]), s), texture, T) for s in frames]
     from .demo_figures import turning_orange
     written_gif = turning_orange(out, photos, fits, baked, [s.azimuth_deg for s in frames])
