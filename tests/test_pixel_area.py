@@ -41,3 +41,19 @@ def test_corrected_centres_explain_area_averaged_targets_better(T):
         losses[mode] = problem.value_and_grad((truth / 0.01).ravel(), (16, 32))[0]
     # (texels of 3-4 pixels: their bilinear slopes jump at texel edges, beyond a Taylor series)
     assert losses["corrected"] < 0.9 * losses["centre"], losses
+
+
+def test_the_fits_sub_sample_lanes_average_as_the_renderer_does(T):
+    """The loss's lanes hold a pixel's sub-samples side by side and average them by block sums:
+    the result must be the renderer's own supersampled pixel, sub-sample for sub-sample."""
+    scene, lights, _, truth = tiny_problem(T, texels=(16, 32), image=32, lights=2, ks=0.3)
+    true_scene = replace(scene, height=HeightField(truth / 0.01, scale=0.01, wrap_u=True, T=T))
+    rendered = [to_numpy(i, scene.camera) for i in render(true_scene, lights=lights, T=T, supersample=3)]
+    cfg = FitConfig(schedule=((16, 32),), supersample=3)
+    problem = ShaderProblem(scene, lights, rendered, 0.01, cfg, T)
+    view = problem.views[0]
+    lanes = problem.pixel_radiance(view, replace(view.scene, height=true_scene.height))
+    for img, lane in zip(rendered, lanes):
+        ours = np.stack([np.array(c) for c in lane], -1)
+        assert ours.shape == (view.samples.surface_pixels, 3)
+        assert np.allclose(ours, img.reshape(-1, 3)[view.samples.pixels], rtol=1e-5, atol=1e-7)

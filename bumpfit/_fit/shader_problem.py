@@ -57,14 +57,15 @@ def whole_pixels(hits, camera, T):
 
 @dataclass
 class ViewSamples:
-    """The pixels of one camera that enter the loss, as one lane each: ``samples[s]`` holds the
-    hit geometry of every lane's sub-sample s (sample-major, so each load is contiguous)."""
+    """The pixels of one camera that enter the loss: ``samples[0]`` holds the hit geometry of
+    their sub-samples, ``block`` consecutive lanes per pixel (a list: one entry per layout)."""
     pixels: np.ndarray          # flat pixel indices of the lanes
     samples: list               # Hits, one per sub-sample, each of width len(pixels)
     surface_pixels: int         # whole surface pixels (the lanes)
     whole_pixels: int           # whole pixels, surface or background (the loss's normaliser)
     neighbours: list = None     # UInt per direction (left, right, up, down): the lane of each lane's
                                 # neighbouring pixel, or the lane itself where that pixel is no lane
+    block: int = 1              # sub-samples per pixel: lanes of ``samples`` per pixel, side by side
 
 
 def _lane_neighbours_np(pixels, width, height):
@@ -113,22 +114,23 @@ def view_samples(hits, camera, T, pixel_mask=None, min_view_cos=0.0) -> ViewSamp
         ndv = -np.array(dr.dot(hits.sp.n, hits.d), dtype=np.float64).reshape(-1, n).min(1)
         on_surface &= ndv >= min_view_cos
     pixels = np.flatnonzero(whole.ravel() & on_surface)
-    samples = []
-    for s in range(n):
-        idx = T.UInt((pixels * n + s).astype(np.uint32))
-        g = lambda x: dr.gather(type(x), x, idx)
-        sp = hits.sp
-        sub = SurfacePoint(p=g(sp.p), p_u=g(sp.p_u), p_v=g(sp.p_v), n=g(sp.n), n_u=g(sp.n_u), n_v=g(sp.n_v),
-                           uv=g(sp.uv))
-        d = g(hits.d)
-        pixel_id = T.UInt(pixels.astype(np.uint32))
-        dr.eval(sub.p, sub.p_u, sub.p_v, sub.n, sub.n_u, sub.n_v, sub.uv, d)
-        hit = dr.full(T.Bool, True, len(pixels))
-        dr.make_opaque(hit, pixel_id)   # evaluated: a frozen loss captures them
-        samples.append(Hits(d=d, hit=hit, sp=sub, supersample=1, width=len(pixels), height=1,
-                            samples_per_pixel=n, pixel_id=pixel_id, sub_sample=s))
+    # one lane per sub-sample, a pixel's n sub-samples side by side (the trace's own order): one
+    # shading expression for all of them, averaged by block sums. Unrolled per lane instead, the
+    # kernels grew with n^2 and 2 x 2 sub-samples cost 5.6x one (and 52 s to record), not 4x
+    idx = T.UInt((pixels[:, None] * n + np.arange(n)).ravel().astype(np.uint32))
+    g = lambda x: dr.gather(type(x), x, idx)
+    sp = hits.sp
+    sub = SurfacePoint(p=g(sp.p), p_u=g(sp.p_u), p_v=g(sp.p_v), n=g(sp.n), n_u=g(sp.n_u), n_v=g(sp.n_v), uv=g(sp.uv))
+    d = g(hits.d)
+    dr.eval(sub.p, sub.p_u, sub.p_v, sub.n, sub.n_u, sub.n_v, sub.uv, d)
+    pixel_id = T.UInt(np.repeat(pixels, n).astype(np.uint32))
+    sub_sample = T.UInt(np.tile(np.arange(n), len(pixels)).astype(np.uint32)) if n > 1 else 0
+    hit = dr.full(T.Bool, True, len(pixels) * n)
+    dr.make_opaque(hit, pixel_id, sub_sample)   # evaluated: a frozen loss captures them
+    samples = [Hits(d=d, hit=hit, sp=sub, supersample=1, width=len(pixels) * n, height=1, samples_per_pixel=n,
+                    pixel_id=pixel_id, sub_sample=sub_sample)]
     return ViewSamples(pixels=pixels, samples=samples, surface_pixels=len(pixels), whole_pixels=int(whole.sum()),
-                       neighbours=lane_neighbours(pixels, camera.width, camera.height, T))
+                       neighbours=lane_neighbours(pixels, camera.width, camera.height, T), block=n)
 
 
 def _broadcast(v, width, T):
@@ -301,7 +303,7 @@ class ShaderProblem(Objective):
         With ``split``, two lists: the diffuse part per unit albedo and the rest (lobe, mirror),
         so that a constant albedo can be solved for in closed form (see ``loss``)."""
         T, cfg = self.T, self.cfg
-        scene = _spread(scene, view.samples.surface_pixels, T)
+        scene = _spread(scene, view.samples.surface_pixels * view.samples.block, T)
         K = len(view.device_lights)
         sums = [[0.0] * K, [0.0] * K] if split else [[0.0] * K]
         for hs in view.samples.samples:
@@ -314,7 +316,10 @@ class ShaderProblem(Objective):
                 rad = shade(scene, hs, normal, light, T, parts=split)
                 for p, part in enumerate(rad if split else (rad,)):
                     sums[p][k] = sums[p][k] + (part + env[p] if env is not None else part)
-        n = len(view.samples.samples)
+        n = view.samples.block
+        if n > 1:
+            dr.eval(sums)       # all in one kernel: each block sum would otherwise recompute them
+            sums = [[type(s)(*(dr.block_sum(c, n) for c in s)) for s in row] for row in sums]
         out = [[s / n for s in row] for row in sums]
         return out if split else out[0]
 

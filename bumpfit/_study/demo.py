@@ -40,9 +40,10 @@ class DemoConfig:
     sun_elevation: float = 40.0
     sun_azimuth: float = 60.0
     env_scale: float = 0.3              # the room's radiance against sunsky's outdoor level (README)
-    iterations: int = 400
+    iterations: int = 260
     lr: float = 0.03                    # Adam's first step, decaying to a tenth
-    material_warmup: int = 80
+    supersample: int = 2                # the fit's sub-samples per pixel side: the photographs average their pixels
+    material_warmup: int = 60
     polish: int = 0                     # final L-BFGS iterations on the height (none: see huber_delta)
     huber_delta: float = 0.01           # the robust loss's knee, relative to the photographs' mean radiance
     levels: int = 7
@@ -52,7 +53,7 @@ class DemoConfig:
 
     @classmethod
     def quick(cls):
-        return cls(texels=(32, 64), image=64, rings=(5.0,), views=3, lights=2, spp=32, iterations=80,
+        return cls(texels=(32, 64), image=64, rings=(5.0,), views=3, lights=2, spp=32, iterations=80, supersample=1,
                    material_warmup=30, polish=0, levels=4, gif_size=384, gif_frames=4, gif_spp=8)
 
 
@@ -115,7 +116,7 @@ def demo_fit_config(cfg: DemoConfig, **overrides):
     the sun's glints, holds ~90% of its variance, and under L2 those pixels steer the height)."""
     from .._fit.config import FitConfig
     H, W = cfg.texels
-    return replace(FitConfig(iterations=cfg.iterations, lr=cfg.lr, schedule=((H, W),), normal_model="tangent", scheme="bilinear",
+    return replace(FitConfig(iterations=cfg.iterations, lr=cfg.lr, supersample=cfg.supersample, schedule=((H, W),), normal_model="tangent", scheme="bilinear",
                              levels=cfg.levels, fit_albedo="constant", fit_specular=True, lobe="ggx", fit_ior=True,
                              fit_env_scale=True, fit_falloff=True, material_warmup=cfg.material_warmup,
                              polish_iterations=cfg.polish, loss="huber", huber_delta=cfg.huber_delta,
