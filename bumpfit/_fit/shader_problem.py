@@ -2,10 +2,9 @@
 
 How one evaluation is laid out (measured in README's profile table): the camera rays do not
 depend on the height, so they are traced once, and only the pixels that lie wholly on the
-surface (and inside the caller's mask) are kept. Each kept pixel is one lane; its sub-pixel
-samples are unrolled, each sample's normal is computed once and shared by every light, the
-pixel's average under each light is compared with its target in the same kernel, and one
-reduction sums the loss. Lights are opaque kernel inputs, not literals, so problems that differ
+surface (and inside the caller's mask) are kept. Each sub-sample of a kept pixel is one lane,
+a pixel's side by side; each lane's normal is computed once and shared by every light, block
+sums average a pixel's lanes, and one reduction per view sums the loss. Lights are opaque kernel inputs, not literals, so problems that differ
 only in their light positions reuse one compiled kernel.
 """
 
@@ -57,10 +56,10 @@ def whole_pixels(hits, camera, T):
 
 @dataclass
 class ViewSamples:
-    """The pixels of one camera that enter the loss: ``samples[0]`` holds the hit geometry of
-    their sub-samples, ``block`` consecutive lanes per pixel (a list: one entry per layout)."""
-    pixels: np.ndarray          # flat pixel indices of the lanes
-    samples: list               # Hits, one per sub-sample, each of width len(pixels)
+    """The pixels of one camera that enter the loss: ``hits`` holds the geometry of their
+    sub-samples, ``block`` consecutive lanes per pixel."""
+    pixels: np.ndarray          # flat pixel indices of the pixels
+    hits: Hits                  # one lane per sub-sample, width len(pixels) * block
     surface_pixels: int         # whole surface pixels (the lanes)
     whole_pixels: int           # whole pixels, surface or background (the loss's normaliser)
     neighbours: list = None     # UInt per direction (left, right, up, down): the lane of each lane's
@@ -127,9 +126,9 @@ def view_samples(hits, camera, T, pixel_mask=None, min_view_cos=0.0) -> ViewSamp
     sub_sample = T.UInt(np.tile(np.arange(n), len(pixels)).astype(np.uint32)) if n > 1 else 0
     hit = dr.full(T.Bool, True, len(pixels) * n)
     dr.make_opaque(hit, pixel_id, sub_sample)   # evaluated: a frozen loss captures them
-    samples = [Hits(d=d, hit=hit, sp=sub, supersample=1, width=len(pixels) * n, height=1, samples_per_pixel=n,
-                    pixel_id=pixel_id, sub_sample=sub_sample)]
-    return ViewSamples(pixels=pixels, samples=samples, surface_pixels=len(pixels), whole_pixels=int(whole.sum()),
+    lanes = Hits(d=d, hit=hit, sp=sub, supersample=1, width=len(pixels) * n, height=1, samples_per_pixel=n,
+                 pixel_id=pixel_id, sub_sample=sub_sample)
+    return ViewSamples(pixels=pixels, hits=lanes, surface_pixels=len(pixels), whole_pixels=int(whole.sum()),
                        neighbours=lane_neighbours(pixels, camera.width, camera.height, T), block=n)
 
 
@@ -305,17 +304,17 @@ class ShaderProblem(Objective):
         T, cfg = self.T, self.cfg
         scene = _spread(scene, view.samples.surface_pixels * view.samples.block, T)
         K = len(view.device_lights)
-        sums = [[0.0] * K, [0.0] * K] if split else [[0.0] * K]
-        for hs in view.samples.samples:
-            normal, _ = shade_normals(scene, hs, T, cfg.normal_model, cfg.scheme)
-            # every lane hits the surface (the background is never here); one evaluation of each
-            # term gives both parts of the split
-            env = environment_term(scene, hs, normal, T, cfg.env, parts=split)
-            env = None if env is None else (env if split else (env,))
-            for k, light in enumerate(view.device_lights):
-                rad = shade(scene, hs, normal, light, T, parts=split)
-                for p, part in enumerate(rad if split else (rad,)):
-                    sums[p][k] = sums[p][k] + (part + env[p] if env is not None else part)
+        sums = [[None] * K, [None] * K] if split else [[None] * K]     # per part and light, per lane
+        hs = view.samples.hits
+        normal, _ = shade_normals(scene, hs, T, cfg.normal_model, cfg.scheme)
+        # every lane hits the surface (the background is never here); one evaluation of each
+        # term gives both parts of the split
+        env = environment_term(scene, hs, normal, T, cfg.env, parts=split)
+        env = None if env is None else (env if split else (env,))
+        for k, light in enumerate(view.device_lights):
+            rad = shade(scene, hs, normal, light, T, parts=split)
+            for p, part in enumerate(rad if split else (rad,)):
+                sums[p][k] = part + env[p] if env is not None else part
         n = view.samples.block
         if n > 1:
             dr.eval(sums)       # all in one kernel: each block sum would otherwise recompute them
