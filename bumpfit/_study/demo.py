@@ -45,7 +45,7 @@ class DemoConfig:
     supersample: int = 2                # the fit's sub-samples per pixel side: the photographs average their pixels
     material_warmup: int = 60
     polish: int = 0                     # final L-BFGS iterations on the height (none: see huber_delta)
-    huber_delta: float = 0.01           # the robust loss's knee, relative to the photographs' mean radiance
+    huber_delta: float = 0.005          # the robust loss's knee, relative to the photographs' mean radiance (README)
     levels: int = 7
     gif_size: int = 384
     gif_frames: int = 8
