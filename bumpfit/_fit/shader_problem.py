@@ -4,8 +4,9 @@ How one evaluation is laid out (measured in README's profile table): the camera 
 depend on the height, so they are traced once, and only the pixels that lie wholly on the
 surface (and inside the caller's mask) are kept. Each sub-sample of a kept pixel is one lane,
 a pixel's side by side; each lane's normal is computed once and shared by every light, block
-sums average a pixel's lanes, and one reduction per view sums the loss. Lights are opaque kernel inputs, not literals, so problems that differ
-only in their light positions reuse one compiled kernel.
+sums average a pixel's lanes, and one reduction per view sums the loss. Lights are opaque
+kernel inputs, not literals, so problems that differ only in their light positions reuse one
+compiled kernel.
 """
 
 from __future__ import annotations
@@ -58,34 +59,30 @@ def whole_pixels(hits, camera, T):
 class ViewSamples:
     """The pixels of one camera that enter the loss: ``hits`` holds the geometry of their
     sub-samples, ``block`` consecutive lanes per pixel."""
-    pixels: np.ndarray          # flat pixel indices of the pixels
+    pixels: np.ndarray          # flat indices of the loss's pixels in the frame
     hits: Hits                  # one lane per sub-sample, width len(pixels) * block
-    surface_pixels: int         # whole surface pixels (the lanes)
+    surface_pixels: int         # whole surface pixels in the loss (len(pixels))
     whole_pixels: int           # whole pixels, surface or background (the loss's normaliser)
-    neighbours: list = None     # UInt per direction (left, right, up, down): the lane of each lane's
-                                # neighbouring pixel, or the lane itself where that pixel is no lane
-    block: int = 1              # sub-samples per pixel: lanes of ``samples`` per pixel, side by side
+    block: int = 1              # sub-samples per pixel: consecutive lanes of ``hits``
+    neighbours: list = None     # with the pixel-area correction only: UInt per direction (left, right,
+                                # up, down), the index in ``pixels`` of each pixel's neighbour, or its
+                                # own where the neighbour is not in the loss
 
 
-def _lane_neighbours_np(pixels, width, height):
-    """For lanes at flat pixel indices ``pixels``: the lane index of each one's left, right,
-    upper and lower neighbour, the lane's own index where the neighbour is not a lane."""
-    lane_of = np.full(width * height, -1, np.int64)
-    lane_of[pixels] = np.arange(len(pixels))
+def lane_neighbours(pixels, width, height, T):
+    """For the pixels at flat frame indices ``pixels``: the index (in ``pixels``) of each one's
+    left, right, upper and lower neighbour, its own where the neighbour is not among them, as
+    opaque Dr.Jit indices (kernel inputs a frozen loss may read)."""
+    index_of = np.full(width * height, -1, np.int64)
+    index_of[pixels] = np.arange(len(pixels))
     col, row = pixels % width, pixels // width
     own = np.arange(len(pixels))
     out = []
     for dc, dr_ in ((-1, 0), (1, 0), (0, -1), (0, 1)):
         c, r = col + dc, row + dr_
         inside = (c >= 0) & (c < width) & (r >= 0) & (r < height)
-        lane = np.where(inside, lane_of[np.clip(r, 0, height - 1) * width + np.clip(c, 0, width - 1)], -1)
-        out.append(np.where(lane >= 0, lane, own))
-    return out
-
-
-def lane_neighbours(pixels, width, height, T):
-    """_lane_neighbours_np as opaque Dr.Jit indices (kernel inputs a frozen loss may read)."""
-    out = [T.UInt(idx.astype(np.uint32)) for idx in _lane_neighbours_np(pixels, width, height)]
+        nb = np.where(inside, index_of[np.clip(r, 0, height - 1) * width + np.clip(c, 0, width - 1)], -1)
+        out.append(T.UInt(np.where(nb >= 0, nb, own).astype(np.uint32)))
     dr.make_opaque(out)
     return out
 
@@ -94,16 +91,19 @@ def area_corrected(value, neighbours, weight):
     """A pixel's average over its area from samples at pixel centres, to second order: the
     area mean of f is f + h^2/24 (f_xx + f_yy) for a pixel of side h, and the five-point
     Laplacian over the neighbouring lanes gives h^2 (f_xx + f_yy) (``weight`` = 1/24 for one
-    sample per pixel, 1/(24 s^2) for s x s sub-samples). A missing neighbour adds nothing."""
+    sample per pixel, 1/(24 s^2) for s x s sub-samples). A missing neighbour adds nothing.
+    (Correcting the targets instead, t - h^2/24 lap t once, would cost nothing per iteration,
+    but it amplifies their noise 1.37x in variance and helped far less: README.)"""
     T = type(value)         # (``value`` evaluated: gathering from an expression recomputes it per neighbour)
     total = sum((dr.gather(T, value, idx) for idx in neighbours[1:]), dr.gather(T, value, neighbours[0]))
     return value + weight * (total - 4.0 * value)
 
 
-def view_samples(hits, camera, T, pixel_mask=None, min_view_cos=0.0) -> ViewSamples:
+def view_samples(hits, camera, T, pixel_mask=None, min_view_cos=0.0, neighbours=False) -> ViewSamples:
     """The loss's lanes: whole surface pixels, within ``pixel_mask``, and seen at n . v >=
     ``min_view_cos`` on the smooth surface at every sub-sample (grazing views are where bump
-    mapping and any BRDF model are least right: a path tracer's Fresnel rim, the silhouette)."""
+    mapping and any BRDF model are least right: a path tracer's Fresnel rim, the silhouette).
+    ``neighbours``: also each pixel's four neighbours (the pixel-area correction reads them)."""
     whole = whole_pixels(hits, camera, T)
     if pixel_mask is not None:      # (H, W) bool: pixels the caller trusts (a capture's mask)
         whole &= np.asarray(pixel_mask, bool)
@@ -129,7 +129,7 @@ def view_samples(hits, camera, T, pixel_mask=None, min_view_cos=0.0) -> ViewSamp
     lanes = Hits(d=d, hit=hit, sp=sub, supersample=1, width=len(pixels) * n, height=1, samples_per_pixel=n,
                  pixel_id=pixel_id, sub_sample=sub_sample)
     return ViewSamples(pixels=pixels, hits=lanes, surface_pixels=len(pixels), whole_pixels=int(whole.sum()),
-                       neighbours=lane_neighbours(pixels, camera.width, camera.height, T), block=n)
+                       block=n, neighbours=lane_neighbours(pixels, camera.width, camera.height, T) if neighbours else None)
 
 
 def _broadcast(v, width, T):
@@ -208,12 +208,11 @@ class ShaderProblem(Objective):
                 vscene = replace(vscene, environment=scene.environment.with_frame(
                     to_world=np.asarray(rotation, float)[:3, :3]))
             hits = self._trace(vscene)                      # full frame, only to pick the lanes
-            samples = view_samples(hits, cam, T, pixel_mask, cfg.min_view_cos)
+            samples = view_samples(hits, cam, T, pixel_mask, cfg.min_view_cos,
+                                   neighbours=cfg.pixel_area == "corrected")
             idx = samples.pixels
-            lanes = [np.asarray(targets[k], np.float32).reshape(-1, 3)[idx] for k in images]
-            # (correcting the targets instead, t - h^2/24 lap(t) once, would cost nothing per
-            # iteration, but it amplifies their noise 1.37x in variance and helped far less: README)
-            tg = [T.Array3(*(T.Float(np.ascontiguousarray(t[:, c])) for c in range(3))) for t in lanes]
+            tg = [T.Array3(*(T.Float(np.ascontiguousarray(targets[k].reshape(-1, 3)[idx, c])) for c in range(3)))
+                  for k in images]
             dr.make_opaque(tg)
             weights = None
             if cfg.noise_weight > 0:
@@ -381,7 +380,7 @@ class ShaderProblem(Objective):
                 # the images' area means (the albedo above was solved from the centres: a
                 # second-order difference, and half the gathers)
                 dr.eval(images)     # all in one kernel: each gather would otherwise recompute them
-                w = 1.0 / (24.0 * cfg.supersample ** 2)
+                w = 1.0 / (24.0 * view.samples.block)       # h^2 / 24 with h the sub-samples' spacing
                 images = [area_corrected(img, view.samples.neighbours, w) for img in images]
             for k, r in enumerate(self.residuals(images, view.targets)):
                 term = 0.0
