@@ -44,6 +44,10 @@ def add_fit_options(p, positive_int, finite_float, iterations):
     p.add_argument("--noise-weight", type=float, default=d.noise_weight, metavar="K",
                    help="weigh each residual by 1 / (1 + K Y / Y_mean), Y the target pixel's brightness: noise "
                         "that grows with brightness (shot noise, a path tracer's) (default 0: uniform)")
+    p.add_argument("--reweigh-at", type=int, default=d.reweigh_at, metavar="N",
+                   help="at Adam iteration N of the last stage, weigh each pixel by its inverse noise variance, "
+                        "estimated from how the residuals of a view's images spread about their mean (iteratively "
+                        f"reweighted least squares, for a path tracer's uneven noise; README) (default {d.reweigh_at}: off)")
     p.add_argument("--env-blur", default=None, metavar="D1,D2,...",
                    help="a continuation: per stage of --schedule, blur the environment by D degrees (0: sharp), "
                         "e.g. --schedule 128x256,128x256,128x256 --env-blur 8,2,0")
@@ -106,7 +110,7 @@ def config_from_args(args, height_shape, normal_model, scheme, material_known=Tr
                      fit_albedo=args.fit_albedo if (args.fit_albedo != "none" or not unknown) else "constant",
                      fit_specular=args.fit_specular or unknown, fit_ior=args.fit_ior or unknown,
                      fit_env_scale=args.fit_env_scale or (unknown and environment),
-                     fit_falloff=args.fit_falloff or unknown, noise_weight=args.noise_weight,
+                     fit_falloff=args.fit_falloff or unknown, noise_weight=args.noise_weight, reweigh_at=args.reweigh_at,
                      env_blur=parse_blur(args.env_blur),
                      polish_iterations=(args.polish if args.polish is not None else
                                         (3 * args.iterations // 5 if unknown and args.optimizer == "adam" else 0)),

@@ -210,6 +210,39 @@ def test_noise_weight_weighs_bright_pixels_down(T):
                                                                         rel=1e-3)
 
 
+def test_reweigh_by_noise_recovers_inverse_noise_variance(T):
+    """reweigh_by_noise: targets with Gaussian noise of standard deviation s on the frame's left
+    half and 2 s on its right; at the true height the estimated weights (inverse variances,
+    median-normalised) differ by 4x between the halves, and the loss of the reweighed residual
+    is the variance-normalised one (for L2: each pixel's squared residual over its variance)."""
+    from bumpfit._base.errors import BumpfitError
+    scene, lights, clean, truth = tiny_problem(T, texels=(8, 16), image=48, lights=4, ks=0.3)
+    rng = np.random.default_rng(1)
+    col = np.arange(48)[None, :, None]
+    sigma = np.where(col < 24, 0.004, 0.008)
+    targets = [t + sigma * rng.standard_normal(t.shape) for t in clean]
+    cfg = FitConfig(schedule=((8, 16),), reweigh_at=1, iterations=4)
+    problem = ShaderProblem(scene, lights, targets, 0.01, cfg, T)
+    view = problem.views[0]
+    assert np.all(np.array(view.weights[0]) == 1.0)        # ones until reweighed
+    exact = T.Float((truth / 0.01).ravel().astype(np.float32))
+    p5, p50, p95 = problem.reweigh_by_noise(exact, (8, 16))
+    w = np.array(view.weights[0])
+    cols = view.samples.pixels % 48
+    left, right = np.median(w[cols < 20]), np.median(w[cols >= 28])     # away from the window's overlap
+    assert left / right == pytest.approx(4.0, rel=0.25)
+    assert np.all(np.isfinite(w)) and p5 <= p50 <= p95
+    with pytest.raises(BumpfitError):
+        FitConfig(schedule=((8, 16),), reweigh_at=10, iterations=10).validate()
+    with pytest.raises(BumpfitError):
+        FitConfig(schedule=((8, 16),), reweigh_at=2, iterations=10, backend="mitsuba").validate()
+    # in a fit: reweighed once at the asked iteration, reported, and finite
+    r = fit(scene, lights, targets, 0.01, replace(cfg, iterations=6, reweigh_at=3, checkpoint_every=0), truth=truth,
+            T=T, progress=False)
+    assert r.metrics["noise_weights"]["at_iteration"] == 3
+    assert np.all(np.isfinite(r.height)) and np.isfinite(r.metrics["final_loss"])
+
+
 def test_env_blur_continuation_blurs_the_room_per_stage(T):
     """env_blur: the environment blurred per stage (a continuation); the blur keeps the map's
     power and spreads a spike; one blur per stage or a clear error."""

@@ -44,6 +44,9 @@ class FitConfig:
     loss: str = "l2"
     shared_weight: float = 0.1            # weight of the residual the images of a view share (see ShaderProblem.residuals)
     noise_weight: float = 0.0             # > 0: residuals weighed by 1 / (1 + noise_weight Y / Y_mean) (ShaderProblem)
+    reweigh_at: int = 0                   # > 0: at this Adam iteration of the last stage, each pixel's residual is
+                                          # weighed by its inverse noise variance, estimated from the residuals
+                                          # (ShaderProblem.reweigh_by_noise: iteratively reweighted least squares)
     huber_delta: float = 0.04             # Huber's knee, relative to the targets' mean radiance (the loss's pixels)
     lobe: str = "phong"                   # the specular lobe fitted when the material is unknown: phong or ggx
     polar_cap_deg: float = 20.0          # lat-long texels this close to a pole are scored apart (metrics)
@@ -96,6 +99,10 @@ class FitConfig:
             raise BumpfitError(f"--pixel-area must be one of {', '.join(PIXEL_AREA)}, got {self.pixel_area!r}")
         if self.pixel_area != "centre" and self.backend != "shader":
             raise BumpfitError("--pixel-area corrected is implemented for the shader backend only")
+        if self.reweigh_at < 0 or (self.reweigh_at and self.reweigh_at >= self.stage_iterations()[-1] - self.polish_iterations):
+            raise BumpfitError(f"--reweigh-at must lie in [0, the last stage's Adam iterations), got {self.reweigh_at}")
+        if self.reweigh_at and (self.backend != "shader" or self.optimizer != "adam"):
+            raise BumpfitError("--reweigh-at is implemented for the shader backend with --optimizer adam")
         if not (self.huber_delta > 0 and np.isfinite(self.huber_delta)):
             raise BumpfitError(f"--huber-delta must be > 0, got {self.huber_delta}")
         if self.levels < 1:

@@ -77,6 +77,7 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
         return stage_problems[blur]
     wrap_u = scene.surface.wrap_u
     stage_iters = cfg.stage_iterations()
+    reweighed = {}          # cfg.reweigh_at: the noise weights' spread, for the metrics
     state = {"stage": 0, "it": 0, "values": None, "adam": None, "height": None, "log": [], "elapsed": 0.0}
     if resume:
         state = load_checkpoint(checkpoint, cfg)
@@ -138,9 +139,17 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                 adam_iters = stage_iters[s] - polish
                 # the material alone for at most half of Adam's share: the height moves with it after
                 warmup = min(cfg.material_warmup, adam_iters // 2) if (s == 0 and mparam.size) else 0
+                def reweigh(v):
+                    """The loss's weights from the noise the current fit leaves (IRLS)."""
+                    material = mparam.material(v["m"]) if "m" in v else None
+                    env_scale = mparam.env_scale(v["m"]) if "m" in v else None
+                    reweighed["weights_p5_p50_p95"] = problem.reweigh_by_noise(
+                        param.compose(v["x"]), shape, material, env_scale)
+                last = s + 1 == len(cfg.schedule)
                 if start_it < adam_iters:
                     variables = _run_adam(grads, param, cfg, variables, start_it, adam_iters,
-                                          state["adam"] if resuming else None, record, save, T, warmup=warmup)
+                                          state["adam"] if resuming else None, record, save, T, warmup=warmup,
+                                          reweigh=reweigh if cfg.reweigh_at and last else None)
                 if polish:
                     # the height's low frequencies converge slowly under Adam (its steps do not
                     # shrink with the curvature): quasi-Newton steps on the height, material held
@@ -181,6 +190,8 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                "resolution": f"{shape[0]}x{shape[1]}", "levels": cfg.levels, **mparam.describe(np.asarray(mvalues), mask)}
     if wrap_u:
         metrics["seen_fraction_with_caps"] = float(seen.mean())
+    if reweighed:
+        metrics["noise_weights"] = {"at_iteration": cfg.reweigh_at, **reweighed}
     if cfg.fit_albedo == "constant":
         metrics["fitted_albedo"] = material_values["albedo"].tolist()
     if truth is not None:
@@ -220,11 +231,13 @@ def partial_context(grads, context):
     return lambda variables: grads(variables, context)
 
 
-def _run_adam(grads, param, cfg, variables, start_it, n_iters, adam, record, save, T, warmup=0):
+def _run_adam(grads, param, cfg, variables, start_it, n_iters, adam, record, save, T, warmup=0, reweigh=None):
     """Adam over named variables ('x': height coefficients, 'm': material unknowns); ``grads``
     is a :func:`gradient_function`. For the first ``warmup`` iterations only the material moves:
     from a grey start, the first steps' residual is the material's, and a height free to move
-    then bends the normals to explain it, and keeps the bend (measured: README)."""
+    then bends the normals to explain it, and keeps the bend (measured: README). ``reweigh``
+    (values -> None) is called at iteration cfg.reweigh_at, or at a resume past it (the weights
+    are not checkpointed: they are estimated again from the resumed state)."""
     from drjit.opt import Adam
     opt = Adam(lr=cfg.lr)
     for key, value in variables.items():
@@ -245,6 +258,8 @@ def _run_adam(grads, param, cfg, variables, start_it, n_iters, adam, record, sav
                 opt.set_learning_rate(x=0.0 if it < warmup else None, m=opt.lr * scale)
             values = {k: dr.detach(opt[k]) for k in variables}
             dr.make_opaque(values)          # evaluated, so a frozen loss sees the same layout every time
+            if reweigh is not None and (it == cfg.reweigh_at or (it == start_it and it > cfg.reweigh_at)):
+                reweigh(values)
             loss, g = grads(values)
             for k in variables:
                 dr.set_grad(opt[k], g[k])

@@ -132,6 +132,23 @@ def view_samples(hits, camera, T, pixel_mask=None, min_view_cos=0.0, neighbours=
                        block=n, neighbours=lane_neighbours(pixels, camera.width, camera.height, T) if neighbours else None)
 
 
+NOISE_WINDOW = 9           # pixels: the noise estimate's window side (9 x 9: ~80 pixels x images x channels)
+NOISE_WEIGHT_CLIP = 20.0   # the noise weights' range about their median: a pixel whose spread is ~0 (a
+                           # window of few lanes) must not take the loss over
+
+
+def _window_mean(values, pixels, camera):
+    """``values`` (one per lane, at flat frame indices ``pixels``) averaged over a window of
+    NOISE_WINDOW pixels about each lane, over the lanes only."""
+    from scipy.ndimage import uniform_filter
+    frame = np.zeros(camera.height * camera.width)
+    count = np.zeros_like(frame)
+    frame[pixels], count[pixels] = values, 1.0
+    shape = (camera.height, camera.width)
+    total = uniform_filter(frame.reshape(shape), NOISE_WINDOW, mode="constant").ravel()[pixels]
+    return total / np.maximum(uniform_filter(count.reshape(shape), NOISE_WINDOW, mode="constant").ravel()[pixels], 1e-12)
+
+
 def _broadcast(v, width, T):
     """A one-element Dr.Jit value as a ``width``-lane copy, by a gather: adding it to a wide
     array instead would resize the unevaluated value itself in place (seen here), which breaks
@@ -170,7 +187,8 @@ class View:
     lights: list                # the lights of those images, host values
     device_lights: list
     targets: list               # per image, Array3 over the lanes
-    weights: list = None        # per image, Float over the lanes (cfg.noise_weight), or None
+    weights: list = None        # per image, Float over the lanes (cfg.noise_weight, cfg.reweigh_at), or None
+    prior_weights: list = None  # per image, the weights before reweigh_by_noise (numpy)
 
 
 def _view_key(camera, rotation):
@@ -223,6 +241,9 @@ class ShaderProblem(Objective):
                 ref = max(float(np.mean(np.concatenate(lum))), 1e-12) if idx.size else 1.0
                 weights = [T.Float((1.0 / (1.0 + cfg.noise_weight * np.maximum(y, 0.0) / ref)).astype(np.float32))
                            for y in lum]
+            elif cfg.reweigh_at:        # ones until reweigh_by_noise: a frozen loss keeps one layout
+                weights = [dr.full(T.Float, 1.0, len(idx)) for _ in images]
+            if weights is not None:
                 dr.make_opaque(weights)
             vlights = [lights[k] for k in images]
             if vscene.environment is not None:       # computed now: a frozen loss may only read what exists
@@ -230,7 +251,8 @@ class ShaderProblem(Objective):
             del hits
             self.views.append(View(scene=vscene, samples=samples, images=images, lights=vlights,
                                    device_lights=[device_light(light, T) for light in vlights], targets=tg,
-                                   weights=weights))
+                                   weights=weights, prior_weights=None if weights is None else
+                                   [np.array(w, dtype=np.float64) for w in weights]))
         # normalised as before compaction: per whole pixel (surface or background), image and channel
         self.n_values = max(sum(float(v.samples.whole_pixels) * len(v.images) for v in self.views), 1.0) * 3
         # Huber's knee in radiance: relative to the targets' mean over the loss's lanes, so that
@@ -357,20 +379,18 @@ class ShaderProblem(Objective):
         mean = sum(res[1:], res[0]) / K
         return [r - (1.0 - w) * mean for r in res]
 
-    def loss(self, values, shape, material=None, env_scale=None):
-        """The image loss over every view plus the smoothness prior. With a constant albedo to
-        recover (cfg.fit_albedo == "constant"), it is eliminated in closed form each evaluation
-        (variable projection): joint descent on it and the height was slow, the albedo's error
-        bending the normals for hundreds of iterations (measured: README)."""
+    def model_images(self, values, shape, material=None, env_scale=None):
+        """Per view, the model's images over its lanes (None for a view with no lane). With a
+        constant albedo to recover, the albedo solved in closed form (see ``loss``)."""
         cfg = self.cfg
-        data = 0.0
         projected = cfg.fit_albedo == "constant"
         if projected:
             albedo, split = self.solve_albedo(values, shape, material, env_scale)
+        out = []
         for v_index, view in enumerate(self.views):
             if not view.samples.surface_pixels:
+                out.append(None)
                 continue
-            per_lane = 0.0
             if projected:
                 S, R = split[v_index]
                 images = [albedo * s_k + r_k for s_k, r_k in zip(S, R)]
@@ -382,11 +402,59 @@ class ShaderProblem(Objective):
                 dr.eval(images)     # all in one kernel: each gather would otherwise recompute them
                 w = 1.0 / (24.0 * view.samples.block)       # h^2 / 24 with h the sub-samples' spacing
                 images = [area_corrected(img, view.samples.neighbours, w) for img in images]
+            out.append(images)
+        return out
+
+    def reweigh_by_noise(self, values, shape, material=None, env_scale=None):
+        """Weigh each pixel's residual by its inverse noise variance (iteratively reweighted
+        least squares, the maximum-likelihood weights for Gaussian noise of varying variance),
+        estimated at the current fit: a view's images differ only in the moving light, so their
+        residuals' spread about the view's mean residual is the targets' noise (a path tracer's
+        varies ~25x over the sphere, README), averaged over a window of pixels and normalised to
+        a median of 1. Views of one image keep their weights. Returns the weights' spread (5th,
+        50th, 95th percentile over every lane)."""
+        with dr.suspend_grad():
+            per_view = self.model_images(values, shape, material, env_scale)
+            dr.eval(per_view)
+        spread = []
+        for view, images in zip(self.views, per_view):
+            K = len(view.images)
+            if images is None or K < 2 or view.weights is None:
+                continue
+            res = np.stack([np.stack([np.array(img[c] - tgt[c], dtype=np.float64) for c in range(3)], -1)
+                            for img, tgt in zip(images, view.targets)])           # K x lanes x 3
+            var = ((res - res.mean(0)) ** 2).mean((0, 2)) * K / (K - 1)
+            local = _window_mean(var, view.samples.pixels, view.scene.camera)
+            local = local / max(float(np.median(local)), 1e-30)
+            w = np.clip(1.0 / np.maximum(local, 1e-30), 1.0 / NOISE_WEIGHT_CLIP, NOISE_WEIGHT_CLIP)
+            view.weights = [self.T.Float((prior * w).astype(np.float32)) for prior in view.prior_weights]
+            dr.make_opaque(view.weights)
+            spread.append(w)
+        if not spread:
+            return None
+        return [float(q) for q in np.percentile(np.concatenate(spread), [5, 50, 95])]
+
+    def loss(self, values, shape, material=None, env_scale=None):
+        """The image loss over every view plus the smoothness prior. With a constant albedo to
+        recover (cfg.fit_albedo == "constant"), it is eliminated in closed form each evaluation
+        (variable projection): joint descent on it and the height was slow, the albedo's error
+        bending the normals for hundreds of iterations (measured: README)."""
+        cfg = self.cfg
+        data = 0.0
+        for view, images in zip(self.views, self.model_images(values, shape, material, env_scale)):
+            if images is None:
+                continue
+            per_lane = 0.0
             for k, r in enumerate(self.residuals(images, view.targets)):
+                if view.weights is not None:
+                    # a weight is an inverse noise variance: the residual in units of its noise's
+                    # standard deviation, so that Huber's knee and L1's slope scale with it too
+                    # (for L2 the same as weighing the squared residual)
+                    r = r * dr.sqrt(view.weights[k])
                 term = 0.0
                 for c in range(3):
                     term = term + _residual_loss(r[c], cfg.loss, self.huber_delta)
-                per_lane = per_lane + (term * view.weights[k] if view.weights is not None else term)
+                per_lane = per_lane + term
             data = data + dr.sum(per_lane)
         if isinstance(data, float):        # no lane at all: still a Dr.Jit value of the unknowns
             data = 0.0 * dr.mean(values)
