@@ -50,10 +50,10 @@ PREFILTER_ROWS = 65                                    # the prefiltered maps: 6
 
 @dataclass(frozen=True)
 class EnvLightingOptions:
-    sh_order: int = 6              # diffuse sky: spherical-harmonic bands 0..sh_order (2 = RH01's 9)
+    sh_order: int = 8              # diffuse sky: spherical-harmonic bands 0..sh_order (2 = RH01's 9)
     glossy: str = "sampled"        # the sky's glossy lobe: prefiltered | sampled | quadrature
-    glossy_samples: int = 8        # sampled, quadrature: directions per sample
-    read_blur: float = 2.0         # sampled: it reads the sky prefiltered at e' = read_blur * e
+    glossy_samples: int = 12       # sampled, quadrature: directions per sample
+    read_blur: float = 3.0         # sampled: it reads the sky prefiltered at e' = read_blur * e (>= 1)
     glossy_rows: int = 0           # quadrature: rows of the box-filtered sky it reads (0: 64)
     pixel_shift: bool = False      # quadrature: shift the pattern per pixel (noise-like error) or not (smooth in n')
     extract_suns: bool = True      # take compact bright regions out as directional lights
@@ -68,6 +68,8 @@ class EnvLightingOptions:
             raise BumpfitError(f"sh_order must be between 0 and 8, got {self.sh_order}")
         if self.glossy_samples < 1:
             raise BumpfitError("glossy_samples must be at least 1")
+        if not self.read_blur >= 1.0:
+            raise BumpfitError(f"read_blur must be at least 1 (the read's blur narrower than the lobe), got {self.read_blur}")
         if self.glossy not in GLOSSY_MODELS:
             raise BumpfitError(f"unknown glossy model {self.glossy!r}; choose from {', '.join(GLOSSY_MODELS)}")
         return self
@@ -532,15 +534,20 @@ class EnvironmentLighting:
         """ks A(e, n . v) sum_j w_j P(w_j) / sum_j w_j: ``glossy_samples`` half vectors drawn
         from the lobe itself (its true shape at oblique views and its cut at both tangent
         planes), each reading the sky prefiltered at e' = read_blur e, a blur narrow against the
-        lobe (its width grows by about 1 / (8 read_blur)) that keeps few directions smooth."""
+        lobe that keeps few directions smooth, and drawn from a lobe narrowed by as much."""
         T, M, S = self.T, self.options.glossy_samples, int(samples_per_pixel)
         t, b = _frame(n, T)
         sub = T.Float(sub_sample) if isinstance(sub_sample, dr.ArrayBase) else float(sub_sample)
         e = shininess
         log_read = dr.log2(dr.fmax(e * self.options.read_blur, 1.0))
+        # the read's blur widens the lobe: at normal incidence the reflected direction's variance
+        # is 4 / e (twice the half vector's angle), the blur's 1 / (read_blur e); half vectors drawn
+        # from a lobe narrowed to 4 / e_s = 4 / e - 1 / (read_blur e) give the true width after it
+        # (hall.exr, Lambert + glossy against Mitsuba: 1.60% -> 1.17% at the same cost, README)
+        e_s = e / (1.0 - 1.0 / (4.0 * self.options.read_blur))
         num, den = 0.0, 0.0
         for j in range(M):
-            w, weight = _lobe_sample(j, sub, S, M, 0.0, 0.5 / M, e, n, t, b, n_geo, v)
+            w, weight = _lobe_sample(j, sub, S, M, 0.0, 0.5 / M, e_s, n, t, b, n_geo, v)
             num = num + weight * self._prefiltered_trilinear(self.env.to_local(w), log_read)
             den = den + weight
         nv = dr.dot(n, v)

@@ -121,7 +121,10 @@ def demo_fit_config(cfg: DemoConfig, **overrides):
                              fit_env_scale=True, fit_falloff=True, material_warmup=cfg.material_warmup,
                              polish_iterations=cfg.polish, loss="huber", huber_delta=cfg.huber_delta,
                              lr_decay=True,       # at a fixed step Adam's last 100 steps oscillated (loss x2)
-                             checkpoint_every=0, env=replace(FitConfig().env, glossy="prefiltered")), **overrides)
+                             checkpoint_every=0,
+                             # the room's model as the demo was measured with (README): its 6 bands of
+                             # diffuse sky, not the default 8, are not the demo's limit (sunsky: 0.50% forward)
+                             env=replace(FitConfig().env, glossy="prefiltered", sh_order=6)), **overrides)
 
 
 def demo_plan(cfg: DemoConfig, seed: int, envmap, T):
