@@ -130,7 +130,7 @@ def environment_term_costs(T, n):
         lit = lighting_of(env, EnvLightingOptions(sh_order=order))
         add(f"sky diffuse, spherical harmonics to band {order}", lambda: lit.irradiance(N))
     ids = dr.arange(T.UInt, n)
-    for glossy, M in (("prefiltered", 1), ("sampled", 8), ("quadrature", 16)):
+    for glossy, M in (("prefiltered", 1), ("sampled", 8), ("sampled", EnvLightingOptions().glossy_samples), ("quadrature", 16)):
         lit = lighting_of(env, EnvLightingOptions(glossy=glossy, glossy_samples=M))
         label = glossy if glossy == "prefiltered" else f"{glossy}, {M} directions"
         add(f"sky glossy, {label}", lambda: lit.glossy(N, N, V, 0.25, 50.0, ids))
