@@ -109,6 +109,24 @@ def test_glossy_models_are_exact_under_a_constant_sky(T, model):
     assert np.abs(img[hit][inner] - expected[inner]).max() / expected[inner].max() < tol
 
 
+@pytest.mark.parametrize("model", ["prefiltered", "sampled"])
+def test_glossy_models_follow_the_lobe_under_a_sky_brighter_above(T, model):
+    """Under a smooth sky with a gradient (L = 1 + 0.9 w_y) the fast glossy models agree with a
+    1024-direction quadrature of the lobe itself, at every view up to n . v = 0.3. The lobe,
+    weighted by n . w, leans from the mirror direction towards the normal: read at the mirror
+    direction the prefiltered model erred 3.6% here (now 0.8%)."""
+    d = latlong_directions(65, 128)
+    env = LatLongEnvironment(np.repeat(1.0 + 0.9 * d[..., 1:2], 3, -1).astype(np.float32), T=T)
+    scene = _sphere_scene(T, env, Material(albedo=(0.0, 0.0, 0.0), ks=0.5, shininess=20.0), res=32)
+    shade = lambda **o: to_numpy(render(scene, env_options=EnvLightingOptions(extract_suns=False, **o), T=T)[0],
+                                 scene.camera).reshape(-1, 3)[:, 0]
+    fast, ref = shade(glossy=model), shade(glossy="quadrature", glossy_samples=1024)
+    hits = trace(scene, T)
+    nv = np.sum(np.stack([np.array(c) for c in hits.sp.n], -1) * -np.stack([np.array(c) for c in hits.d], -1), -1)
+    inner = np.array(hits.hit, bool) & (nv > 0.3)
+    assert np.abs(fast[inner] - ref[inner]).max() / ref[inner].max() < 0.02
+
+
 def test_environment_rotation_turns_the_lighting(T):
     """to_world turns the map: its sun comes from the rotated direction; what is not a rotation
     is refused."""

@@ -13,15 +13,17 @@ The map is split once, on the host, into
     so its gradient is exact and cheap; the sky below the geometric tangent plane, which the
     sphere itself blocks, is not removed from E (a lune of width equal to the bump's tilt:
     measured in README);
-  - glossy reflection (normalised Blinn-Phong about n'), by default ``prefiltered``: the sky
-    convolved once with a normalised Phong lobe (cos^e'(R . w), e' = e / 4, the Blinn-Phong
-    lobe's width in directions at normal incidence), in spherical harmonics up to band 48, at
-    octave steps of e' and linear in log e' between them, read at the mirror direction R and
-    weighted by the lobe's directional albedo A(e, n' . v) (a table integrated once): exact for
-    a constant sky, smooth in n' and e, one trilinear lookup. The alternative ``quadrature``
-    averages ``glossy_samples`` half vectors drawn from the lobe (a rank-1 lattice shared by a
-    pixel's sub-samples) over a box-filtered sky: it follows the lobe's true shape at oblique
-    views and its horizon cut, but a sharp HDR sky needs many directions (README);
+  - glossy reflection (normalised Blinn-Phong about n'): ``prefiltered`` convolves the sky once
+    with a normalised Phong lobe (cos^e'(R . w), e' = e / 4, the Blinn-Phong lobe's width in
+    directions at normal incidence), in spherical harmonics up to band 48, at octave steps of
+    e' and linear in log e' between them, read at the lobe's dominant direction (the mirror
+    direction R leaned towards n' as the lobe widens) and weighted by the lobe's directional
+    albedo A(e, n' . v) (a table integrated once): exact for a constant sky, smooth in n' and
+    e, one trilinear lookup. ``sampled`` (the default) draws ``glossy_samples`` half vectors
+    from the lobe, each reading that stack a little sharper than the lobe; ``quadrature``
+    averages half vectors drawn from the lobe (a rank-1 lattice shared by a pixel's
+    sub-samples) over a box-filtered sky: it follows the lobe's true shape at oblique views
+    and its horizon cut, but a sharp HDR sky needs many directions (README);
 * the **mirror** term kr env(reflect(-v, n')) reads the full map, suns included.
 
 Everything evaluated per point is Dr.Jit arithmetic and gathers, differentiable with respect to
@@ -555,11 +557,17 @@ class EnvironmentLighting:
         return dr.select((nv > 0) & (den > 0), num * (albedo * ks) / dr.maximum(den, 1e-20), 0.0)
 
     def glossy_prefiltered(self, n, v, ks, shininess):
-        """ks A(e, n . v) P_{e/4}(R): the lobe's albedo times the Phong-prefiltered sky at the
-        mirror direction, trilinear in (direction, log2 e')."""
+        """ks A(e, n . v) P_{e/4}(D): the lobe's albedo times the Phong-prefiltered sky at the
+        lobe's dominant direction D, trilinear in (direction, log2 e')."""
         T = self.T
         nv = dr.dot(n, v)
-        R = self.env.to_local(2.0 * nv * n - v)
+        # the lobe weighted by n . w leans from the mirror direction R towards the normal, the more
+        # the wider it is: read at normalize(lerp(n, R, f)) with Lagarde and de Rousiers' (2014)
+        # fit f = (1 - a)(sqrt(1 - a) + a), a the lobe's GGX roughness sqrt(2 / (e + 2)).
+        # Against Mitsuba at R instead: hall.exr 2.20% -> 1.40%, the embedded sky 0.82% -> 0.63% (README)
+        a = dr.sqrt(2.0 / (dr.fmax(shininess, 0.0) + 2.0))
+        f = (1.0 - a) * (dr.sqrt(dr.fmax(1.0 - a, 0.0)) + a)
+        R = self.env.to_local(dr.normalize(dr.lerp(n, 2.0 * nv * n - v, f)))
         log_e = dr.log2(dr.fmax(shininess, 1.0))
         albedo = self._albedo(log_e, dr.clip(nv, 0.0, 1.0))
         # the Blinn-Phong lobe about R is e / 4 wide in the plane of incidence and e / (4 cos^2)
