@@ -415,7 +415,7 @@ class ShaderProblem(Objective):
         50th, 95th percentile over every lane)."""
         with dr.suspend_grad():
             per_view = self.model_images(values, shape, material, env_scale)
-            dr.eval(per_view)
+            dr.eval([images for images in per_view if images is not None])
         spread = []
         for view, images in zip(self.views, per_view):
             K = len(view.images)
