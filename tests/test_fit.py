@@ -213,8 +213,8 @@ def test_noise_weight_weighs_bright_pixels_down(T):
 def test_reweigh_by_noise_recovers_inverse_noise_variance(T):
     """reweigh_by_noise: targets with Gaussian noise of standard deviation s on the frame's left
     half and 2 s on its right; at the true height the estimated weights (inverse variances,
-    median-normalised) differ by 4x between the halves, and the loss of the reweighed residual
-    is the variance-normalised one (for L2: each pixel's squared residual over its variance)."""
+    median-normalised) differ by 4x between the halves; an out-of-range iteration or another
+    backend is refused; in a fit the weights are estimated once, at the asked iteration."""
     from bumpfit._base.errors import BumpfitError
     scene, lights, clean, truth = tiny_problem(T, texels=(8, 16), image=48, lights=4, ks=0.3)
     rng = np.random.default_rng(1)

@@ -188,7 +188,7 @@ class View:
     device_lights: list
     targets: list               # per image, Array3 over the lanes
     weights: list = None        # per image, Float over the lanes (cfg.noise_weight, cfg.reweigh_at), or None
-    prior_weights: list = None  # per image, the weights before reweigh_by_noise (numpy)
+    prior_weights: list = None  # cfg.reweigh_at: per image, the weights before reweigh_by_noise (numpy)
 
 
 def _view_key(camera, rotation):
@@ -251,8 +251,8 @@ class ShaderProblem(Objective):
             del hits
             self.views.append(View(scene=vscene, samples=samples, images=images, lights=vlights,
                                    device_lights=[device_light(light, T) for light in vlights], targets=tg,
-                                   weights=weights, prior_weights=None if weights is None else
-                                   [np.array(w, dtype=np.float64) for w in weights]))
+                                   weights=weights, prior_weights=[np.array(w, dtype=np.float64) for w in weights]
+                                   if cfg.reweigh_at else None))
         # normalised as before compaction: per whole pixel (surface or background), image and channel
         self.n_values = max(sum(float(v.samples.whole_pixels) * len(v.images) for v in self.views), 1.0) * 3
         # Huber's knee in radiance: relative to the targets' mean over the loss's lanes, so that
@@ -419,7 +419,7 @@ class ShaderProblem(Objective):
         spread = []
         for view, images in zip(self.views, per_view):
             K = len(view.images)
-            if images is None or K < 2 or view.weights is None:
+            if images is None or K < 2 or view.prior_weights is None:
                 continue
             res = np.stack([np.stack([np.array(img[c] - tgt[c], dtype=np.float64) for c in range(3)], -1)
                             for img, tgt in zip(images, view.targets)])           # K x lanes x 3

@@ -122,8 +122,8 @@ def demo_fit_config(cfg: DemoConfig, **overrides):
                              polish_iterations=cfg.polish, loss="huber", huber_delta=cfg.huber_delta,
                              lr_decay=True,       # at a fixed step Adam's last 100 steps oscillated (loss x2)
                              checkpoint_every=0,
-                             # the room's model as the demo was measured with (README): its 6 bands of
-                             # diffuse sky, not the default 8, are not the demo's limit (sunsky: 0.50% forward)
+                             # the room's model the demo's numbers were measured with (README): 6 bands
+                             # of diffuse sky, not the default 8 (under the sunsky both err 0.50% forward)
                              env=replace(FitConfig().env, glossy="prefiltered", sh_order=6)), **overrides)
 
 
