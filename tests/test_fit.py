@@ -267,3 +267,35 @@ def test_env_blur_continuation_blurs_the_room_per_stage(T):
     cfg = FitConfig(iterations=20, schedule=((8, 16), (8, 16)), env_blur=(8.0, 0.0), levels=2)
     result = fit(replace(scene, environment=room), lights, lit, 0.01, cfg, truth=truth, T=T, progress=False)
     assert len(result.log) == 20 and np.all(np.isfinite(result.height))
+
+
+def test_frozen_loss_replays_what_an_unfrozen_evaluation_gives(T):
+    """The frozen loss finds its inputs by traversing only the arrays each view declares
+    (View.DRJIT_STRUCT): two views under an environment with per-image weights, recorded at one
+    height and replayed at another, and again after the weights are replaced (what
+    reweigh_by_noise does), agree with unfrozen evaluations."""
+    from bumpfit._fit.objective import gradient_function
+    from bumpfit._scene.environment import LatLongEnvironment
+    scene, lights, _, truth = tiny_problem(T, texels=(8, 16), image=32, lights=3, ks=0.3)
+    v = np.linspace(0, 1, 16)[:, None, None]
+    env = LatLongEnvironment(np.broadcast_to(0.2 + 0.8 * v, (16, 32, 3)).astype(np.float32), T=T)
+    scene = replace(scene, environment=env)
+    cams = [None] * 3 + [replace(scene.camera, origin=(2.0, 1.0, 3.0))] * 3
+    targets = [to_numpy(i, scene.camera) for i in render(replace(scene, height=HeightField(truth / 0.01, scale=0.01,
+                                                                                          T=T)), lights=lights, T=T)] * 2
+    cfg = FitConfig(schedule=((8, 16),), reweigh_at=1, iterations=4)
+    problem = ShaderProblem(scene, lights * 2, targets, 0.01, cfg, T, cameras=cams)
+    assert len(problem.views) == 2
+
+    def objective(values, p):
+        return p.loss(values["x"], (8, 16))
+    frozen, plain = gradient_function(objective, freeze=True), gradient_function(objective, freeze=False)
+    rng = np.random.default_rng(3)
+    for step in range(3):
+        if step == 2:       # new weights, as reweigh_by_noise sets them
+            for view in problem.views:
+                view.weights = [T.Float(rng.uniform(0.5, 2.0, len(np.array(w))).astype(np.float32)) for w in view.weights]
+        x = rng.normal(size=8 * 16).astype(np.float32)
+        (lf, gf), (lp, gp) = (fn({"x": T.Float(x)}, problem) for fn in (frozen, plain))
+        assert float(lf[0]) == pytest.approx(float(lp[0]), rel=1e-5)
+        assert np.allclose(np.array(gf["x"]), np.array(gp["x"]), rtol=1e-4, atol=1e-6 * np.abs(np.array(gp["x"])).max())

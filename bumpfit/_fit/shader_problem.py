@@ -190,6 +190,17 @@ class View:
     weights: list = None        # per image, Float over the lanes (cfg.noise_weight, cfg.reweigh_at), or None
     prior_weights: list = None  # cfg.reweigh_at: per image, the weights before reweigh_by_noise (numpy)
 
+    # What a frozen loss traverses on every call to find its inputs: the arrays the loss reads,
+    # nothing else. The host values (scene, lights, camera) are fixed when the view is made and
+    # enter the recording as constants; traversing them cost ~0.2 ms a call (the fit iteration's
+    # largest fixed cost at 128^2, bench `iteration_cost`).
+    DRJIT_STRUCT = {"samples": object, "device_lights": list, "targets": list, "weights": object,
+                    "environment": object}
+
+    @property
+    def environment(self):
+        return self.scene.environment
+
 
 def _view_key(camera, rotation):
     return (repr(camera), None if rotation is None else np.round(np.asarray(rotation, float), 9).tobytes())
