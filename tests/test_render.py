@@ -104,3 +104,24 @@ def test_images_are_finite_and_black_where_unlit():
     assert np.all(np.isfinite(img))
     # the camera sees the unlit hemisphere except a thin crescent at the limb
     assert img.mean() < 0.02 * _shader_image(scene).mean()
+
+
+@pytest.mark.parametrize("orthographic", [False, True])
+def test_trace_of_chosen_lanes_is_the_full_trace_at_those_lanes(T, orthographic):
+    """trace(lanes=...) (what a fit traces once its pixels are chosen, instead of keeping the
+    full frame's geometry) gives each chosen sample's ray, surface point and indices exactly."""
+    import drjit as dr
+    from bumpfit._render.shader import trace
+    cam = Camera(origin=(0.3, 0.8, 3.5), width=20, height=16, orthographic=orthographic, ortho_half_width=1.2)
+    scene = Scene(surface=Sphere(), height=None, material=Material(), camera=cam)
+    full = trace(scene, T, 2)
+    lanes = np.flatnonzero(np.array(full.hit, dtype=bool))[::3].astype(np.uint32)
+    assert lanes.size > 20
+    some = trace(scene, T, 2, lanes=T.UInt(lanes))
+    idx = T.UInt(lanes)
+    for name in ("p", "p_u", "p_v", "n", "n_u", "n_v", "uv"):
+        a, b = getattr(full.sp, name), getattr(some.sp, name)
+        assert np.array_equal(np.array(dr.gather(type(a), a, idx)), np.array(b)), name
+    assert np.array_equal(np.array(dr.gather(type(full.d), full.d, idx)), np.array(some.d))
+    assert np.array_equal(np.array(some.pixel_id), lanes // 4) and np.array_equal(np.array(some.sub_sample), lanes % 4)
+    assert np.all(np.array(some.hit))

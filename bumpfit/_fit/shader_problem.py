@@ -18,7 +18,6 @@ import numpy as np
 
 from .._render.env_lighting import lighting_of
 from .._render.shader import Hits, environment_term, render, shade, shade_normals, to_numpy, trace
-from .._scene.geometry import SurfacePoint
 from .._scene.height import HeightField
 from .._scene.scene import DirectionalLight, PointLight
 from .._base.errors import BumpfitError
@@ -99,11 +98,16 @@ def area_corrected(value, neighbours, weight):
     return value + weight * (total - 4.0 * value)
 
 
-def view_samples(hits, camera, T, pixel_mask=None, min_view_cos=0.0, neighbours=False) -> ViewSamples:
-    """The loss's lanes: whole surface pixels, within ``pixel_mask``, and seen at n . v >=
-    ``min_view_cos`` on the smooth surface at every sub-sample (grazing views are where bump
-    mapping and any BRDF model are least right: a path tracer's Fresnel rim, the silhouette).
-    ``neighbours``: also each pixel's four neighbours (the pixel-area correction reads them)."""
+def view_samples(scene, T, supersample=1, pixel_mask=None, min_view_cos=0.0, neighbours=False) -> ViewSamples:
+    """The loss's lanes of ``scene``'s camera: whole surface pixels, within ``pixel_mask``, and
+    seen at n . v >= ``min_view_cos`` on the smooth surface at every sub-sample (grazing views
+    are where bump mapping and any BRDF model are least right: a path tracer's Fresnel rim, the
+    silhouette). ``neighbours``: also each pixel's four neighbours (the pixel-area correction
+    reads them). The full frame is traced only for its hit mask (and n . v); the lanes' geometry
+    is traced again on the lanes alone: the full frame's, kept while the lanes were gathered
+    from it, set the problem's peak memory (24 floats a sample: 25 MB at 512^2)."""
+    camera = scene.camera
+    hits = trace(scene, T, supersample)
     whole = whole_pixels(hits, camera, T)
     if pixel_mask is not None:      # (H, W) bool: pixels the caller trusts (a capture's mask)
         whole &= np.asarray(pixel_mask, bool)
@@ -116,11 +120,10 @@ def view_samples(hits, camera, T, pixel_mask=None, min_view_cos=0.0, neighbours=
     # one lane per sub-sample, a pixel's n sub-samples side by side (the trace's own order): one
     # shading expression for all of them, averaged by block sums. Unrolled per lane instead, the
     # kernels grew with n^2 and 2 x 2 sub-samples cost 5.6x one (and 52 s to record), not 4x
+    del hits
     idx = T.UInt((pixels[:, None] * n + np.arange(n)).ravel().astype(np.uint32))
-    g = lambda x: dr.gather(type(x), x, idx)
-    sp = hits.sp
-    sub = SurfacePoint(p=g(sp.p), p_u=g(sp.p_u), p_v=g(sp.p_v), n=g(sp.n), n_u=g(sp.n_u), n_v=g(sp.n_v), uv=g(sp.uv))
-    d = g(hits.d)
+    traced = trace(scene, T, supersample, lanes=idx)
+    sub, d = traced.sp, traced.d
     dr.eval(sub.p, sub.p_u, sub.p_v, sub.n, sub.n_u, sub.n_v, sub.uv, d)
     pixel_id = T.UInt(np.repeat(pixels, n).astype(np.uint32))
     sub_sample = T.UInt(np.tile(np.arange(n), len(pixels)).astype(np.uint32)) if n > 1 else 0
@@ -236,8 +239,7 @@ class ShaderProblem(Objective):
             if scene.environment is not None and rotation is not None:
                 vscene = replace(vscene, environment=scene.environment.with_frame(
                     to_world=np.asarray(rotation, float)[:3, :3]))
-            hits = self._trace(vscene)                      # full frame, only to pick the lanes
-            samples = view_samples(hits, cam, T, pixel_mask, cfg.min_view_cos,
+            samples = view_samples(vscene, T, cfg.supersample, pixel_mask, cfg.min_view_cos,
                                    neighbours=cfg.pixel_area == "corrected")
             idx = samples.pixels
             tg = [T.Array3(*(T.Float(np.ascontiguousarray(targets[k].reshape(-1, 3)[idx, c])) for c in range(3)))
@@ -259,7 +261,6 @@ class ShaderProblem(Objective):
             vlights = [lights[k] for k in images]
             if vscene.environment is not None:       # computed now: a frozen loss may only read what exists
                 lighting_of(vscene.environment, cfg.env)
-            del hits
             self.views.append(View(scene=vscene, samples=samples, images=images, lights=vlights,
                                    device_lights=[device_light(light, T) for light in vlights], targets=tg,
                                    weights=weights, prior_weights=[np.array(w, dtype=np.float64) for w in weights]

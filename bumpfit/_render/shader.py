@@ -38,12 +38,13 @@ class Hits:
     sub_sample: object = 0     # or one int for all): they place each sample's quadrature pattern
 
 
-def camera_rays(camera, T, supersample: int = 1):
-    """Origins and unit directions of ss x ss stratified samples per pixel (box filter)."""
+def camera_rays(camera, T, supersample: int = 1, lanes=None):
+    """Origins and unit directions of ss x ss stratified samples per pixel (box filter); with
+    ``lanes`` (UInt, pixel * ss^2 + sub-sample), only those samples."""
     W, H, ss = camera.width, camera.height, int(supersample)
     if ss < 1:
         raise BumpfitError("supersample must be at least 1")
-    idx = dr.arange(T.UInt, W * H * ss * ss)
+    idx = dr.arange(T.UInt, W * H * ss * ss) if lanes is None else lanes
     pixel, sub = idx // (ss * ss), idx % (ss * ss)
     px, py = T.Float(pixel % W), T.Float(pixel // W)
     sx, sy = T.Float(sub % ss), T.Float(sub // ss)
@@ -64,10 +65,12 @@ def camera_rays(camera, T, supersample: int = 1):
     return origin + dr.zeros(T.Array3, dr.width(x)), d
 
 
-def trace(scene, T, supersample: int = 1) -> Hits:
-    """Intersect the camera rays with the surface once; the bump does not move geometry."""
+def trace(scene, T, supersample: int = 1, lanes=None) -> Hits:
+    """Intersect the camera rays with the surface once; the bump does not move geometry. With
+    ``lanes`` (see camera_rays), only those samples, ``pixel_id`` and ``sub_sample`` theirs."""
     ss = int(supersample)
-    o, d = camera_rays(scene.camera, T, supersample)
+    o, d = camera_rays(scene.camera, T, supersample, lanes)
+    lane = dr.arange(T.UInt, dr.width(d)) if lanes is None else lanes
     t, hit = scene.surface.intersect(o, d, T)
     p = o + t * d
     uv = scene.surface.uv_of(p, T)
@@ -75,7 +78,7 @@ def trace(scene, T, supersample: int = 1) -> Hits:
     sp = scene.surface.point(uv, T)
     return Hits(d=d, hit=hit, sp=sp, supersample=int(supersample),
                 width=scene.camera.width, height=scene.camera.height, samples_per_pixel=ss * ss,
-                pixel_id=dr.arange(T.UInt, dr.width(d)) // (ss * ss), sub_sample=dr.arange(T.UInt, dr.width(d)) % (ss * ss))
+                pixel_id=lane // (ss * ss), sub_sample=lane % (ss * ss))
 
 
 def _vec3(value, T):
