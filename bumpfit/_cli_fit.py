@@ -25,9 +25,10 @@ def add_fit_options(p, positive_int, finite_float, iterations):
     p.add_argument("--huber-delta", type=finite_float, default=d.huber_delta, metavar="F",
                    help="--loss huber: its knee as a fraction of the targets' mean radiance; larger residuals (a path "
                         f"tracer's fireflies, glints) pull linearly, not quadratically (default {d.huber_delta})")
-    p.add_argument("--shared-weight", type=finite_float, default=d.shared_weight, metavar="W",
+    p.add_argument("--shared-weight", type=finite_float, default=None, metavar="W",
                    help="weight of the residual a view's images share (the environment's light): 1 fits images as they "
-                        f"are, 0 only what the moving light changes (default {d.shared_weight})")
+                        "are, 0 only what the moving light changes (default: 0 for targets under an environment whose "
+                        f"material is known, else {d.shared_weight}; README)")
     p.add_argument("--backend", choices=("shader", "mitsuba"), default=d.backend,
                    help="shader: deterministic, fast (default); mitsuba: for targets with shadows or environment light")
     p.add_argument("--normal-model", choices=("exact", "tangent", "lecture"), default=None,
@@ -103,8 +104,18 @@ def config_from_args(args, height_shape, normal_model, scheme, material_known=Tr
     H, W = height_shape
     schedule = parse_schedule(args.schedule) if args.schedule else ((H, W),)
     unknown = not material_known
+    if args.shared_weight is not None:
+        shared_weight = args.shared_weight
+    elif environment and material_known:
+        # the room's light enters every image of a view alike; fitted, a sharp probe's mirror and
+        # glossy reflections trap the height (bumpfit's own targets, kr 0.1 under hall.exr: 1.29 at
+        # 0.1, 0.024 at 0), and without it Mitsuba's env-lit targets fit as well (README)
+        shared_weight = 0.0
+    else:
+        # an unknown material's albedo and the room's scale are read from the shared part
+        shared_weight = FitConfig.shared_weight
     return FitConfig(optimizer=args.optimizer, iterations=args.iterations, schedule=schedule, lr=args.lr,
-                     smoothness=args.smoothness, loss=args.loss, huber_delta=args.huber_delta, shared_weight=args.shared_weight, backend=args.backend,
+                     smoothness=args.smoothness, loss=args.loss, huber_delta=args.huber_delta, shared_weight=shared_weight, backend=args.backend,
                      normal_model=args.normal_model or normal_model, scheme=args.scheme or scheme,
                      spp=args.spp, supersample=args.supersample, pixel_area=args.pixel_area, min_view_cos=args.min_view_cos, material_warmup=args.material_warmup, lobe=args.lobe or ("ggx" if unknown else FitConfig.lobe), checkpoint_every=args.checkpoint_every, levels=args.levels,
                      fit_albedo=args.fit_albedo if (args.fit_albedo != "none" or not unknown) else "constant",
