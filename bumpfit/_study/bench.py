@@ -23,6 +23,8 @@ from .._scene.height import HeightField, orange_peel
 from .._scene.scene import Camera, Material, Scene, rotating_light
 
 REPEATS = 5
+ITERATION_REPEATS = 31     # an iteration takes 0.2-3 ms here: five of them make a noisy median
+FIT_SUPERSAMPLE = 8        # the fits' sub-samples per pixel side (see fitting)
 
 
 def timed(fn, repeats=REPEATS):
@@ -150,12 +152,16 @@ def fitting(T, quick):
     targets = render_mitsuba(scene, spp=64 if quick else 256, seed=7)
     mask, _ = observed_mask(trace(scene, T, 1), lights, truth.shape, True, None, T)
     n_it = 150 if quick else 1500
-    methods = [("bumpfit adam, pyramid 5 (default)", dict(optimizer="adam", levels=5, supersample=4)),
-               ("bumpfit lbfgs, pyramid 5", dict(optimizer="lbfgs", levels=5, supersample=4))]
+    # 8 x 8 sub-samples: the targets' bilinear height turns their normals at every texel edge, and
+    # fewer sub-samples alias it (4 x 4 plateaus at 0.021 on 4096-spp targets, 8 x 8 at 0.009)
+    ss = FIT_SUPERSAMPLE
+    methods = [("bumpfit adam, pyramid 5 (default)", dict(optimizer="adam", levels=5, supersample=ss)),
+               ("bumpfit lbfgs, pyramid 5", dict(optimizer="lbfgs", levels=5, supersample=ss))]
     if not quick:
-        methods += [("bumpfit ncg, pyramid 5", dict(optimizer="ncg", levels=5, supersample=4)),
-                    ("bumpfit adam, texels, coarse-to-fine", dict(optimizer="adam", levels=1, supersample=4,
+        methods += [("bumpfit ncg, pyramid 5", dict(optimizer="ncg", levels=5, supersample=ss)),
+                    ("bumpfit adam, texels, coarse-to-fine", dict(optimizer="adam", levels=1, supersample=ss,
                                                                   schedule=((16, 32), (32, 64), (64, 128)))),
+                    ("bumpfit adam, pyramid 5, 4 x 4 sub-samples", dict(optimizer="adam", levels=5, supersample=4)),
                     ("bumpfit adam, pyramid 5, 1 spp", dict(optimizer="adam", levels=5, supersample=1))]
     curves, summary = {}, {}
     for name, kw in methods:
@@ -227,7 +233,7 @@ def iteration_cost(T, image, lights, texels, memory=False, frozen=True):
         loss, g = grads(v, problem)
         dr.eval(loss, g["x"])
         return g["x"]
-    first, med, _ = timed(step)
+    first, med, _ = timed(step, repeats=ITERATION_REPEATS)
     if memory:
         return first, med, dr.detail.malloc_watermark(backend) / 2 ** 20
     return first, med
