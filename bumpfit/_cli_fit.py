@@ -28,7 +28,7 @@ def add_fit_options(p, positive_int, finite_float, iterations):
     p.add_argument("--shared-weight", type=finite_float, default=None, metavar="W",
                    help="weight of the residual a view's images share (the environment's light): 1 fits images as they "
                         "are, 0 only what the moving light changes (default: 0 for targets under an environment whose "
-                        f"material is known, else {d.shared_weight}; README)")
+                        f"known material has a mirror term, kr > 0; else {d.shared_weight}; README)")
     p.add_argument("--backend", choices=("shader", "mitsuba"), default=d.backend,
                    help="shader: deterministic, fast (default); mitsuba: for targets with shadows or environment light")
     p.add_argument("--normal-model", choices=("exact", "tangent", "lecture"), default=None,
@@ -94,7 +94,8 @@ def parse_blur(text):
         raise BumpfitError(f"--env-blur takes degrees per stage, e.g. 8,2,0; got {text!r}") from None
 
 
-def config_from_args(args, height_shape, normal_model, scheme, material_known=True, environment=False):
+def config_from_args(args, height_shape, normal_model, scheme, material_known=True, environment=False,
+                     mirror=False):
     """The FitConfig of the fit command. Targets that do not state their material (a photograph,
     or Mitsuba's own BSDFs) have it recovered: one albedo (per texel with --fit-albedo texel),
     the specular lobe, a dielectric coat's index, the diffuse falloff and, under an environment,
@@ -106,13 +107,13 @@ def config_from_args(args, height_shape, normal_model, scheme, material_known=Tr
     unknown = not material_known
     if args.shared_weight is not None:
         shared_weight = args.shared_weight
-    elif environment and material_known:
-        # the room's light enters every image of a view alike; fitted, a sharp probe's mirror and
-        # glossy reflections trap the height (bumpfit's own targets, kr 0.1 under hall.exr: 1.29 at
-        # 0.1, 0.024 at 0), and without it Mitsuba's env-lit targets fit as well (README)
+    elif environment and material_known and mirror:
+        # the room's light enters every image of a view alike; fitted, a sharp probe's mirror image
+        # traps the height (bumpfit's own targets, kr 0.1 under hall.exr: 1.29 at 0.1, 0.024 at 0).
+        # Without a mirror term the shared part helps (Mitsuba's targets, kr 0: 0.155 -> 0.180 at 0)
         shared_weight = 0.0
     else:
-        # an unknown material's albedo and the room's scale are read from the shared part
+        # an unknown material's albedo and the room's scale are read from the shared part too
         shared_weight = FitConfig.shared_weight
     return FitConfig(optimizer=args.optimizer, iterations=args.iterations, schedule=schedule, lr=args.lr,
                      smoothness=args.smoothness, loss=args.loss, huber_delta=args.huber_delta, shared_weight=shared_weight, backend=args.backend,
@@ -167,7 +168,8 @@ def cmd_fit(args):
                                                  camera=cam, environment=scene.environment))
     known = targets.material_known or bool(args.scene)
     cfg = config_from_args(args, targets.height_shape, targets.normal_model, targets.scheme, material_known=known,
-                           environment=targets.scene.environment is not None)
+                           environment=targets.scene.environment is not None,
+                           mirror=targets.scene.material is not None and targets.scene.material.kr > 0)
     out = prepare_out_dir(args.out, args.force, args.resume)    # after the options are checked: nothing written before
     if not known:
         what = ["albedo" if cfg.fit_albedo == "constant" else "albedo per texel", "specular lobe", "coat index",

@@ -357,19 +357,21 @@ def test_fit_renders_with_the_environment(env_targets, tmp_path):
 
 def test_shared_weight_default_follows_what_the_targets_state(env_targets, tmp_path):
     """`bumpfit fit` leaves the residual a view's images share (the room's) out for targets
-    under an environment whose material is known, keeps 0.1 of it where the material must be
-    recovered (the room's scale and the albedo are read from it) or there is no room, and takes
-    an explicit --shared-weight as given."""
+    under an environment whose known material has a mirror term (its image of a sharp probe
+    traps the height), keeps 0.1 of it otherwise (without a mirror it helps; an unknown
+    material's albedo and the room's scale are read from it), and takes an explicit
+    --shared-weight as given."""
     from bumpfit._cli_fit import config_from_args
     from bumpfit._fit.config import FitConfig
     from bumpfit.cli import build_parser
     out = tmp_path / "fit"
     assert main(["fit", "--targets", str(env_targets), "--out", str(out), "--iterations", "2", "--no-progress"]) == 0
-    assert json.loads((out / "metrics.json").read_text())["shared_weight"] == 0.0
+    assert json.loads((out / "metrics.json").read_text())["shared_weight"] == FitConfig.shared_weight  # kr 0
     args = build_parser().parse_args(["fit", "--targets", "t", "--out", "o"])
     weight = lambda **kw: config_from_args(args, (8, 16), "tangent", "bicubic", **kw).shared_weight
-    assert weight(material_known=True, environment=True) == 0.0
-    assert weight(material_known=False, environment=True) == FitConfig.shared_weight
-    assert weight(material_known=True, environment=False) == FitConfig.shared_weight
+    assert weight(material_known=True, environment=True, mirror=True) == 0.0
+    assert weight(material_known=True, environment=True, mirror=False) == FitConfig.shared_weight
+    assert weight(material_known=False, environment=True, mirror=True) == FitConfig.shared_weight
+    assert weight(material_known=True, environment=False, mirror=True) == FitConfig.shared_weight
     args.shared_weight = 0.5
-    assert weight(material_known=True, environment=True) == 0.5
+    assert weight(material_known=True, environment=True, mirror=True) == 0.5
