@@ -125,8 +125,7 @@ def view_samples(scene, T, supersample=1, pixel_mask=None, min_view_cos=0.0, nei
     traced = trace(scene, T, supersample, lanes=idx)
     sub, d = traced.sp, traced.d
     dr.eval(sub.p, sub.p_u, sub.p_v, sub.n, sub.n_u, sub.n_v, sub.uv, d)
-    pixel_id = T.UInt(np.repeat(pixels, n).astype(np.uint32))
-    sub_sample = T.UInt(np.tile(np.arange(n), len(pixels)).astype(np.uint32)) if n > 1 else 0
+    pixel_id, sub_sample = traced.pixel_id, (traced.sub_sample if n > 1 else 0)
     hit = dr.full(T.Bool, True, len(pixels) * n)
     dr.make_opaque(hit, pixel_id, sub_sample)   # evaluated: a frozen loss captures them
     lanes = Hits(d=d, hit=hit, sp=sub, supersample=1, width=len(pixels) * n, height=1, samples_per_pixel=n,

@@ -69,8 +69,9 @@ def trace(scene, T, supersample: int = 1, lanes=None) -> Hits:
     """Intersect the camera rays with the surface once; the bump does not move geometry. With
     ``lanes`` (see camera_rays), only those samples, ``pixel_id`` and ``sub_sample`` theirs."""
     ss = int(supersample)
-    o, d = camera_rays(scene.camera, T, supersample, lanes)
-    lane = dr.arange(T.UInt, dr.width(d)) if lanes is None else lanes
+    cam = scene.camera
+    lane = dr.arange(T.UInt, cam.width * cam.height * ss * ss) if lanes is None else lanes
+    o, d = camera_rays(cam, T, supersample, lane)
     t, hit = scene.surface.intersect(o, d, T)
     p = o + t * d
     uv = scene.surface.uv_of(p, T)
