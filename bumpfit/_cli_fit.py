@@ -170,6 +170,9 @@ def cmd_fit(args):
     cfg = config_from_args(args, targets.height_shape, targets.normal_model, targets.scheme, material_known=known,
                            environment=targets.scene.environment is not None,
                            mirror=targets.scene.material is not None and targets.scene.material.kr > 0)
+    if args.bootstrap:
+        from ._fit.bootstrap import check_resamplable
+        check_resamplable(targets)
     out = prepare_out_dir(args.out, args.force, args.resume)    # after the options are checked: nothing written before
     if not known:
         what = ["albedo" if cfg.fit_albedo == "constant" else "albedo per texel", "specular lobe", "coat index",
@@ -177,7 +180,20 @@ def cmd_fit(args):
         print("the targets do not state their material: recovering " + ", ".join(
             what + (["environment scale"] if cfg.fit_env_scale else [])) + " with the height")
     result, written = run_fit(targets, cfg, out, args.resume, progress=not args.no_progress)
+    if args.bootstrap:
+        written += _run_bootstrap(targets, cfg, result, out, args.bootstrap, progress=not args.no_progress)
     _summary(result.metrics, out, written)
+
+
+def _run_bootstrap(targets, cfg, result, out, n, progress):
+    """--bootstrap N: the refits, then metrics.json again with their summary (atomic rewrite)."""
+    from ._base.files import write_exr, write_json
+    from ._fit.bootstrap import bootstrap
+    b = bootstrap(targets, cfg, result, n, progress=progress)
+    result.metrics["bootstrap"] = b.summary()
+    write_exr(out / "height_noise_std.exr", b.height_std.astype(np.float32))
+    write_json(out / "metrics.json", result.metrics)
+    return ["height_noise_std.exr"]
 
 
 def _summary(metrics, out, written):
@@ -186,6 +202,10 @@ def _summary(metrics, out, written):
     keys = ("height_rel_rmse", "normal_mae_deg", "observed_fraction", "final_loss", "iterations", "seconds",
             "optimizer", "backend")
     print("\n".join([f"  {k:18s} {fmt(metrics[k])}" for k in keys if k in metrics]))
+    if metrics.get("bootstrap"):
+        b = metrics["bootstrap"]
+        print(f"  bootstrap          the noise alone: height {fmt(b['height_rel_rmse'])}, normals "
+              f"{fmt(b['normal_mae_deg'])} deg (median of {b['draws']} refits)")
     if metrics.get("warning"):
         print(f"  warning: {metrics['warning']}")
     print(f"wrote to {out}/: " + ", ".join(written))
@@ -234,6 +254,10 @@ def add_commands(sub, add_device_options, positive_int, finite_float):
                                                  "the manifest's (the lights stay the targets')")
     add_fit_options(f, positive_int, finite_float, iterations=600)
     f.add_argument("--resume", action="store_true", help="continue an interrupted fit in --out from its checkpoint")
+    f.add_argument("--bootstrap", type=positive_int, default=None, metavar="N",
+                   help="after the fit, N refits on its own images plus each image's residual with random signs "
+                        "(a wild bootstrap): how far the targets' noise alone moves the height, without a true "
+                        "height (metrics.json 'bootstrap', height_noise_std.exr; each costs about a fit)")
     f.add_argument("--force", action="store_true", help="write into an existing output folder")
     add_device_options(f)
     f.set_defaults(func=cmd_fit)
