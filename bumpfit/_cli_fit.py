@@ -189,10 +189,13 @@ def _run_bootstrap(targets, cfg, result, out, n, progress):
     """--bootstrap N: the refits, then metrics.json again with their summary (atomic rewrite)."""
     from ._base.files import write_exr, write_json
     from ._fit.bootstrap import bootstrap
+    from ._fit.fit_report import fit_report
     b = bootstrap(targets, cfg, result, n, progress=progress)
     result.metrics["bootstrap"] = b.summary()
     write_exr(out / "height_noise_std.exr", b.height_std.astype(np.float32))
     write_json(out / "metrics.json", result.metrics)
+    fit_report(out / "report.png", result, targets.images, true_height=targets.true_height,
+               wrap_u=targets.scene.surface.wrap_u, noise_std=b.height_std)      # again, with the spread
     return ["height_noise_std.exr"]
 
 

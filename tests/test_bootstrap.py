@@ -91,6 +91,8 @@ def test_fit_cli_bootstrap_writes_its_spread(targets_folder, tmp_path, capsys):
     std = read_exr(out / "height_noise_std.exr")
     assert std.shape == (16, 32) and np.all(np.isfinite(std))
     assert "the noise alone" in capsys.readouterr().out
+    from bumpfit._base.files import read_image
+    assert read_image(out / "report.png").shape[-1] in (3, 4)     # redrawn with the spread's panel
 
 
 def test_bootstrap_of_one_image_a_view_is_a_one_line_error(tmp_path, capsys):

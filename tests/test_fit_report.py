@@ -74,6 +74,19 @@ def test_report_without_truth_coverage_or_log(tmp_path, rng):
     _check_png(tmp_path / "report.png")
 
 
+@pytest.mark.parametrize("truth", [True, False])
+def test_report_with_the_bootstraps_spread(tmp_path, rng, truth):
+    """--bootstrap: a fifth map, the noise's spread per texel; a NaN in it is drawn as 0."""
+    result, targets, true = _result(rng, truth=truth)
+    result.metrics["bootstrap"] = {"draws": 2}
+    spread = np.abs(1e-4 * rng.standard_normal(result.height.shape))
+    spread[0, 0] = np.nan
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fit_report(tmp_path / "report.png", result, targets, true_height=true, noise_std=spread)
+    _check_png(tmp_path / "report.png")
+
+
 @pytest.mark.parametrize("n_images", [3, 7])
 def test_report_images_of_different_sizes_and_truth_at_another_resolution(tmp_path, rng, n_images):
     result, targets, truth = _result(rng, n_images=n_images, sizes=((8, 8), (6, 10), (12, 5)))

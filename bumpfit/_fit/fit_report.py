@@ -132,6 +132,20 @@ def _height_panels(fig, cells, height, observed, true_height, wrap_u):
     fig.colorbar(hnd, ax=ax_e, fraction=0.046, pad=0.02, shrink=0.8).ax.tick_params(labelsize=7)
 
 
+def _noise_panel(fig, spec, noise_std, observed, draws):
+    """The bootstrap's spread per texel: where the targets' noise alone moves the height."""
+    ax = fig.add_subplot(spec)
+    H, W = noise_std.shape
+    std = np.nan_to_num(np.asarray(noise_std, np.float64))
+    top = float(std[observed].max()) if observed.any() else float(std.max())
+    hnd = ax.imshow(np.ma.masked_where(~observed, std), cmap="magma", vmin=0, vmax=top or 1e-12,
+                    extent=(0, 1, 1, 0), aspect=H / W, interpolation="nearest")
+    ax.set_facecolor("0.85")
+    rms = float(np.sqrt(np.mean(std[observed] ** 2))) if observed.any() else float("nan")
+    _map_axes(ax, f"noise alone ({draws} bootstrap refits)\nspread, rms {rms:.3g}")
+    fig.colorbar(hnd, ax=ax, fraction=0.046, pad=0.02, shrink=0.8).ax.tick_params(labelsize=7)
+
+
 def _coverage_panel(fig, spec, coverage, observed):
     ax = fig.add_subplot(spec)
     cov = None if coverage is None else np.nan_to_num(np.asarray(coverage, np.float64))
@@ -220,10 +234,11 @@ def _convergence_panel(fig, spec, log):
         ax2.tick_params(labelsize=8)
 
 
-def fit_report(path, result, targets_images, true_height=None, wrap_u=True, caption=None):
+def fit_report(path, result, targets_images, true_height=None, wrap_u=True, caption=None, noise_std=None):
     """Write the report figure of a fit (``result``: a FitResult) to ``path`` (PNG, atomically).
     ``targets_images``: the target images, in the order of ``result.renders``; ``true_height``:
-    the world-unit truth at any resolution (resampled wrapping in u when ``wrap_u``), or None."""
+    the world-unit truth at any resolution (resampled wrapping in u when ``wrap_u``), or None;
+    ``noise_std``: the bootstrap's spread per texel (``--bootstrap``), or None."""
     from .._base.files import atomic_path
     plt = _figure()
     height = np.asarray(result.height, np.float64)
@@ -234,9 +249,12 @@ def fit_report(path, result, targets_images, true_height=None, wrap_u=True, capt
     fig = plt.figure(figsize=(16, 10.5), constrained_layout=True)
     grid = fig.add_gridspec(3, 4, height_ratios=[0.75, 0.8, 1.1])
     _image_panels(fig, grid[0, :], list(result.renders or []), list(targets_images or []))
-    maps = grid[1, :].subgridspec(1, 4)
+    noisy = noise_std is not None and np.shape(noise_std) == height.shape
+    maps = grid[1, :].subgridspec(1, 5 if noisy else 4)
     _height_panels(fig, [maps[0, c] for c in range(3)], height, observed, true_height, wrap_u)
-    _coverage_panel(fig, maps[0, 3], result.coverage, observed)
+    if noisy:
+        _noise_panel(fig, maps[0, 3], noise_std, observed, (metrics.get("bootstrap") or {}).get("draws", "?"))
+    _coverage_panel(fig, maps[0, 4 if noisy else 3], result.coverage, observed)
     _latitude_panel(fig, grid[2, :2], metrics)
     _convergence_panel(fig, grid[2, 2:], list(result.log or []))
     n = len(targets_images or [])
