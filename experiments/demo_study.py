@@ -6,7 +6,8 @@ reports per variant: height error, normal error, final loss, fit time, and the h
 split into a low-pass part (a Gaussian of --lowpass texels) and the rest. ``--at-truth`` adds
 the loss at the true height with the material fitted to it (the height held): if the fit's
 loss is below it, the remaining error is what the photographs' noise and the model's mismatch
-allow, not the optimiser's shortfall.
+allow, not the optimiser's shortfall. ``--bootstrap N`` adds the photographs' noise's own share
+(the fit's wild bootstrap, as ``bumpfit fit --bootstrap``).
 
     .venv/bin/python experiments/demo_study.py --cache /tmp/demo_cache --at-truth \
         --variant base --variant huber_delta=0.02 --variant "rings=[-25,5,35],lr_decay=false"
@@ -87,14 +88,28 @@ def split_error(fit_world, truth, observed, sigma):
     return {"total": rms(diff), "lowpass": rms(low), "rest": rms(diff - low)}
 
 
-def run_variant(name, overrides, cache, lowpass, seed0, spp0, envmap):
+def noise_share(scene_start, shots, targets, truth, cfg, env, fcfg, result, draws, T):
+    """`bumpfit fit --bootstrap`'s wild bootstrap on the demo's fit: what the photographs'
+    noise alone moves (median height RMSE / spread and normal MAE of the refits)."""
+    from bumpfit._fit.bootstrap import bootstrap
+    from bumpfit._fit.targets import Targets
+    targets = Targets(scene=scene_start, lights=[s.light for s in shots], images=list(targets),
+                      angles=[s.light_deg for s in shots], height_shape=truth.shape, height_scale=cfg.amplitude,
+                      normal_model=fcfg.normal_model, scheme=fcfg.scheme, true_height=truth, folder=None,
+                      cameras=[s.camera for s in shots], env_rotations=[s.env_rotation @ env.rotation for s in shots],
+                      views=[s.view for s in shots])
+    b = bootstrap(targets, fcfg, result, draws, progress=False, T=T).summary()
+    return {k: b[k] for k in ("draws", "height_rel_rmse", "normal_mae_deg")}
+
+
+def run_variant(name, overrides, cache, lowpass, seed0, spp0, envmap, bootstrap_draws=0):
     from bumpfit._study.demo import fit_photographs
     seed, spp, lights = overrides.pop("seed", seed0), overrides.pop("spp", spp0), overrides.pop("lights", None)
     cfg, env, scene, shots, targets, T = demo_problem(seed, spp, cache, envmap, lights, overrides.pop("rings", None))
     fcfg = fit_config(cfg, **overrides)
     truth = scene.height.numpy() * cfg.amplitude
     t0 = time.perf_counter()
-    _, result = fit_photographs(scene, env, shots, targets, truth, cfg, fcfg, T, progress=False)
+    start, result = fit_photographs(scene, env, shots, targets, truth, cfg, fcfg, T, progress=False)
     seconds = time.perf_counter() - t0
     m = result.metrics
     row = {"variant": name, "seed": seed, "spp": spp, "height_rel_rmse": m["height_rel_rmse"],
@@ -103,6 +118,8 @@ def run_variant(name, overrides, cache, lowpass, seed0, spp0, envmap):
            "error_split": split_error(result.height, truth, result.observed, lowpass),
            "bands": [(b["band_deg"], round(b["height_rel_rmse"] or -1, 3)) for b in m["latitude_bands"]],
            "trace": [(r["iteration"], r["height_rel_rmse"]) for r in result.log if r.get("height_rel_rmse") is not None][::4]}
+    if bootstrap_draws:
+        row["bootstrap"] = noise_share(start, shots, targets, truth, cfg, env, fcfg, result, bootstrap_draws, T)
     return row, (cfg, env, scene, shots, targets, T, fcfg, truth)
 
 
@@ -126,6 +143,8 @@ def main():
     ap.add_argument("--envmap", default=None)
     ap.add_argument("--lowpass", type=float, default=4.0, help="the low-pass Gaussian's sigma, texels")
     ap.add_argument("--at-truth", action="store_true")
+    ap.add_argument("--bootstrap", type=int, default=0, metavar="N",
+                    help="after each variant's fit, N wild-bootstrap refits (bumpfit fit --bootstrap): the noise's share")
     ap.add_argument("--out", default=None, help="append each row to this JSON-lines file")
     args = ap.parse_args()
     if args.spp is None:
@@ -135,7 +154,8 @@ def main():
     init("cpu", None)
     parts = None
     for text in args.variant or ["base"]:
-        row, parts = run_variant(text, parse_variant(text), args.cache, args.lowpass, args.seed, args.spp, args.envmap)
+        row, parts = run_variant(text, parse_variant(text), args.cache, args.lowpass, args.seed, args.spp, args.envmap,
+                                 bootstrap_draws=args.bootstrap)
         print(json.dumps(row), flush=True)
         if args.out:
             with open(args.out, "a") as f:
