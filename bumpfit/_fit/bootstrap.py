@@ -7,7 +7,7 @@ targets from the fit's own images plus the residual each image does not share wi
 each pixel's residual with a random sign (Rademacher, one sign for its three channels, which a
 path tracer's noise moves together), and fits them again from the fitted height with the same
 options. How far the draws land from the fit estimates the error the noise leaves (Wu 1986,
-"Jackknife, bootstrap and other resampling methods in regression analysis"; the wild
+"Jackknife, bootstrap and other resampling plans in regression analysis"; the wild
 bootstrap keeps each pixel's own variance). It does not see what the model gets wrong: a
 shared bias, the pixel's sampling, a trap the fit fell into (README: the noise budget).
 """
