@@ -36,6 +36,9 @@ from pathlib import Path
 import numpy as np
 
 
+VARIANTS = ("twin", "twin + shared", "twin + noise", "twin + gauss", "mitsuba")
+
+
 def twin_images(t):
     """The shader's noise-free images of the targets' manifest, at the true height, and per image
     the mask of the pixels whose centre sees the surface."""
@@ -125,12 +128,15 @@ def main(argv=None):
             raise BumpfitError(f"{args.out} exists: give a new folder")
     except BumpfitError as e:
         sys.exit(f"noise_budget: {e}")
+    wanted = set(args.only.split(",")) if args.only else set(VARIANTS)
+    if wanted - set(VARIANTS):
+        sys.exit(f"noise_budget: unknown variant(s) {', '.join(sorted(wanted - set(VARIANTS)))}; "
+                 f"choose from {', '.join(VARIANTS)}")
     files = [json.loads((args.targets / "manifest.json").read_text())["images"][k]["file"] for k in range(len(t.images))]
     sets, levels = variants(t, *twin_images(t))
     print("over the surface's pixels, rms / their mean: per-image noise {noise_rms_over_mean:.4f}, shared part "
           "{shared_rms_over_mean:.4f}, the moving light's part of an image (noise-free) {moving_light_rms_over_mean:.4f}"
           .format(**levels), flush=True)
-    wanted = set(args.only.split(",")) if args.only else set(sets)
     rows = []
     for name, images in sets.items():
         if name not in wanted:
@@ -141,7 +147,8 @@ def main(argv=None):
         write_variant(args.targets, folder, images, files)
         cmd = [str(Path(sys.executable).with_name("bumpfit")), "fit", "--targets", str(folder), "--out", str(fit_out),
                "--no-progress", *extra]
-        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+        if subprocess.run(cmd, stdout=subprocess.DEVNULL).returncode != 0:
+            sys.exit(f"noise_budget: the fit of {name!r} failed (its command: {' '.join(cmd)})")
         m = json.loads((fit_out / "metrics.json").read_text())
         rows.append({"variant": name, "height_rel_rmse": m["height_rel_rmse"], "normal_mae_deg": m["normal_mae_deg"],
                      "final_loss": m["final_loss"], "fit_seconds": m.get("seconds")})
