@@ -62,15 +62,12 @@ def twin_images(t):
 
 
 def variants(t, twin, masks, seed=0):
-    from bumpfit._fit.bootstrap import own_residuals, view_groups
+    from bumpfit._fit.bootstrap import own_residuals, view_groups, view_means
     groups = view_groups(t.views, t.cameras, len(t.images))
     mits = [np.asarray(m, np.float64) for m in t.images]
     noise = own_residuals(mits, twin, groups)          # each image's own deviation, to one image's variance
-    shared = [None] * len(mits)
-    for group in groups:
-        mean = np.mean([mits[k] - twin[k] for k in group], axis=0)
-        for k in group:
-            shared[k] = mean
+    shared = view_means([m - s for m, s in zip(mits, twin)], groups)
+    moving = [s - m for s, m in zip(twin, view_means(twin, groups))]   # the moving light's part of an image
     var = np.mean([e ** 2 for e in noise], axis=0)
     rng = np.random.default_rng(seed)
 
@@ -83,18 +80,7 @@ def variants(t, twin, masks, seed=0):
             "twin + gauss": [s + rng.standard_normal(s.shape) * np.sqrt(var) for s in twin],
             "mitsuba": mits}, {
         "noise_rms_over_mean": rms_over_mean(noise), "shared_rms_over_mean": rms_over_mean(shared),
-        "moving_light_rms_over_mean": rms_over_mean(_minus_view_mean(t, twin))}
-
-
-def _minus_view_mean(t, images):
-    """Each image less its view's mean: the part the moving light contributes to a difference."""
-    from bumpfit._fit.bootstrap import view_groups
-    out = [None] * len(images)
-    for group in view_groups(t.views, t.cameras, len(images)):
-        mean = np.mean([images[k] for k in group], axis=0)
-        for k in group:
-            out[k] = images[k] - mean
-    return out
+        "moving_light_rms_over_mean": rms_over_mean(moving)}
 
 
 def write_variant(src: Path, dst: Path, images, files):

@@ -57,17 +57,23 @@ def check_resamplable(targets):
     return groups
 
 
+def view_means(images, groups):
+    """Per image, the mean of its view's images (the part they share)."""
+    out = [None] * len(images)
+    for group in groups:
+        mean = sum(np.asarray(images[k], np.float64) for k in group) / len(group)
+        for k in group:
+            out[k] = mean
+    return out
+
+
 def own_residuals(targets, renders, groups):
     """Per image, target - fit less its view's mean of that (the part the view's images share),
     scaled by sqrt(K / (K - 1)) to the variance of one image's noise; zero for a lone image."""
     res = [np.asarray(t, np.float64) - np.asarray(r, np.float64) for t, r in zip(targets, renders)]
-    out = [None] * len(res)
-    for group in groups:
-        K = len(group)
-        mean = sum(res[k] for k in group) / K
-        for k in group:
-            out[k] = (res[k] - mean) * np.sqrt(K / (K - 1)) if K > 1 else np.zeros_like(mean)
-    return out
+    size = {k: len(g) for g in groups for k in g}
+    return [(r - m) * np.sqrt(size[k] / (size[k] - 1)) if size[k] > 1 else np.zeros_like(r)
+            for k, (r, m) in enumerate(zip(res, view_means(res, groups)))]
 
 
 def resampled_targets(renders, residuals, rng):
