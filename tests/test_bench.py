@@ -30,6 +30,20 @@ def test_bench_quick_structure(tmp_path, capsys):
     assert "height error ratio" in (out / "bench.md").read_text()
 
 
+def test_scaling_exponent_is_fitted_over_the_asked_range():
+    """An iteration of fixed cost c plus b per light: the exponent over 4-32 lights must come from
+    those sizes alone (the fixed cost weighs most at 1-2 lights and would pull it down)."""
+    from bumpfit._study.bench import scaling_exponent
+    xs = [1, 2, 4, 8, 16, 32]
+    assert scaling_exponent(xs, [3.0 * x ** 0.9 for x in xs], 4) == pytest.approx(0.9, abs=1e-9)
+    ts = [0.12 + 0.024 * x for x in xs]
+    over_4_32 = math.log(ts[-1] / ts[2]) / math.log(8)
+    e = scaling_exponent(xs, ts, 4)
+    assert e > scaling_exponent(xs, ts, 1)
+    assert e == pytest.approx(over_4_32, abs=0.03)
+    assert scaling_exponent(xs, ts, 32) is None
+
+
 def test_flops_are_counted_in_the_kernels_ir(T):
     """The ceiling's fraction rests on flops counted in Dr.Jit's own IR: a kernel of k dependent
     fmas and one multiply must count 2 k + 1 per lane, times its lanes."""

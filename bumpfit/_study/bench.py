@@ -289,6 +289,11 @@ def _variant():
     return variant()
 
 
+# each axis's exponent is fitted over its sizes from these on: issue 17 asks for it between 128^2 and
+# 512^2 pixels and between 4 and 32 lights; the smaller sizes are timed for the plot only
+SCALING_FIT_FROM = {"pixels": 128 * 128, "lights": 4, "texels": 2 * 32 * 32}
+
+
 def scaling(T, quick):
     sweeps = {"pixels": [((s, 8, (64, 128)), s * s) for s in ((64, 128, 256) if quick else (64, 128, 256, 512))],
               "lights": [((128, k, (64, 128)), k) for k in ((1, 4, 16) if quick else (1, 2, 4, 8, 16, 32))],
@@ -302,8 +307,17 @@ def scaling(T, quick):
                          "first_call_s": first, "median_s": med, "peak_drjit_mb": mem})
             xs.append(x)
             ts.append(med)
-        exps[axis] = float(np.polyfit(np.log(xs[1:]), np.log(ts[1:]), 1)[0]) if len(xs) > 2 else None
+        exps[axis] = scaling_exponent(xs, ts, SCALING_FIT_FROM[axis])
     return rows, exps
+
+
+def scaling_exponent(xs, ts, fit_from):
+    """The slope of log t against log x over the sizes from ``fit_from`` on (None below two)."""
+    keep = [(x, t) for x, t in zip(xs, ts) if x >= fit_from]
+    if len(keep) < 2:
+        return None
+    x, t = np.log(np.array(keep, np.float64)).T
+    return float(np.polyfit(x, t, 1)[0])
 
 
 # --- 5. the machine's ceiling ---------------------------------------------------------------------
