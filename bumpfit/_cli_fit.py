@@ -205,6 +205,10 @@ def _summary(metrics, out, written):
     keys = ("height_rel_rmse", "normal_mae_deg", "observed_fraction", "final_loss", "iterations", "seconds",
             "optimizer", "backend")
     print("\n".join([f"  {k:18s} {fmt(metrics[k])}" for k in keys if k in metrics]))
+    if metrics.get("height_error_by_scale"):
+        e = metrics["height_error_by_scale"]
+        print(f"  height error       {fmt(e['lowpass'])} in wavelengths beyond ~{e['sigma_texels']:g} texels, "
+              f"{fmt(e['rest'])} in the rest")
     if metrics.get("bootstrap"):
         b = metrics["bootstrap"]
         print(f"  bootstrap          the noise alone: height {fmt(b['height_rel_rmse'])}, normals "

@@ -75,19 +75,6 @@ def fit_config(cfg, **overrides):
     return replace(base, env=replace(base.env, **env_keys), **rest)
 
 
-def split_error(fit_world, truth, observed, sigma):
-    """RMSE / spread of the gauge-aligned error, of its Gaussian low-pass and of the rest."""
-    from scipy.ndimage import gaussian_filter
-    from bumpfit._fit.metrics import gauge_aligned
-    diff, spread = gauge_aligned(fit_world, truth, observed)
-    w = observed.astype(float)
-    # a masked low-pass: blur the error and the mask alike, so unobserved texels do not leak in
-    low = gaussian_filter(diff * w, sigma, mode=("nearest", "wrap")) / np.maximum(
-        gaussian_filter(w, sigma, mode=("nearest", "wrap")), 1e-6)
-    rms = lambda a: float(np.sqrt(np.mean(a[observed] ** 2)) / spread)
-    return {"total": rms(diff), "lowpass": rms(low), "rest": rms(diff - low)}
-
-
 def noise_share(scene_start, shots, targets, truth, cfg, env, fcfg, result, draws, T):
     """`bumpfit fit --bootstrap`'s wild bootstrap on the demo's fit: what the photographs'
     noise alone moves (median height RMSE / spread and normal MAE of the refits)."""
@@ -103,6 +90,7 @@ def noise_share(scene_start, shots, targets, truth, cfg, env, fcfg, result, draw
 
 
 def run_variant(name, overrides, cache, lowpass, seed0, spp0, envmap, bootstrap_draws=0):
+    from bumpfit._fit.metrics import height_error_by_scale
     from bumpfit._study.demo import fit_photographs
     seed, spp, lights = overrides.pop("seed", seed0), overrides.pop("spp", spp0), overrides.pop("lights", None)
     cfg, env, scene, shots, targets, T = demo_problem(seed, spp, cache, envmap, lights, overrides.pop("rings", None))
@@ -115,7 +103,7 @@ def run_variant(name, overrides, cache, lowpass, seed0, spp0, envmap, bootstrap_
     row = {"variant": name, "seed": seed, "spp": spp, "height_rel_rmse": m["height_rel_rmse"],
            "normal_mae_deg": m["normal_mae_deg"], "observed_fraction": m["observed_fraction"],
            "final_loss": m["final_loss"], "fit_seconds": seconds,
-           "error_split": split_error(result.height, truth, result.observed, lowpass),
+           "error_split": dict(total=m["height_rel_rmse"], **height_error_by_scale(result.height, truth, result.observed, lowpass)),
            "bands": [(b["band_deg"], round(b["height_rel_rmse"] or -1, 3)) for b in m["latitude_bands"]],
            "trace": [(r["iteration"], r["height_rel_rmse"]) for r in result.log if r.get("height_rel_rmse") is not None][::4]}
     if bootstrap_draws:

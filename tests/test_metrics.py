@@ -23,3 +23,24 @@ def test_bands_combine_into_the_headline(rng):
     # without the shared reference the cap's dimple sets the spread and every band reads smaller
     loose = latitude_table(fit, truth, seen, normals, normals, bands=bands)
     assert all(a["height_rel_rmse"] < b["height_rel_rmse"] for a, b in zip(loose, rows))
+
+
+def test_error_by_scale_puts_a_slow_tilt_long_and_texel_noise_short(rng):
+    """A fit off by a slow wave errs in the long wavelengths, one off by texel-level noise in
+    the rest; the unobserved texels' error (huge here) must not leak into either."""
+    from bumpfit._fit.metrics import height_error_by_scale
+    H, W = 48, 96
+    truth = rng.normal(size=(H, W))
+    seen = np.zeros((H, W), bool)
+    seen[8:40] = True
+    far = np.where(seen, 0.0, 100.0)
+    # a wave once round the longitude (96 texels, wrapping): a Gaussian of 4 texels passes
+    # exp(-2 pi^2 4^2 / 96^2) = 97% of it, so ~3.5% of it is left to the rest
+    lon = 2 * np.pi * np.arange(W)[None, :] / W * np.ones((H, 1))
+    bulge = height_error_by_scale(truth + 0.3 * np.cos(lon) + far, truth, seen)
+    assert bulge["rest"] < 0.06 * bulge["lowpass"]
+    noisy = height_error_by_scale(truth + 0.3 * rng.normal(size=(H, W)) + far, truth, seen)
+    assert noisy["lowpass"] < 0.2 * noisy["rest"]
+    total = height_metrics(truth + 0.3 * rng.normal(size=(H, W)), truth, seen)["height_rel_rmse"]
+    assert abs(noisy["rest"] - total) < 0.1 * total
+    assert height_error_by_scale(truth, truth, np.zeros((H, W), bool)) is None

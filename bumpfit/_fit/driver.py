@@ -21,7 +21,7 @@ from .._base.errors import BumpfitError
 from .checkpoint import _adam_states, _restore_adam, _save_checkpoint, load_checkpoint
 from .config import FitConfig
 from .objective import gradient_function
-from .metrics import height_metrics, latitude_table, normal_mae_deg, polar_caps, texel_normals
+from .metrics import height_error_by_scale, height_metrics, latitude_table, normal_mae_deg, polar_caps, texel_normals
 from .params import MaterialParam, Pyramid, resample
 from .shader_problem import ShaderProblem
 
@@ -198,6 +198,7 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
     if truth is not None:
         truth_f = resample(truth, shape, wrap_u, T)
         metrics.update(height_metrics(world, truth_f, scored))
+        metrics["height_error_by_scale"] = height_error_by_scale(world, truth_f, scored, wrap_u=wrap_u)
         n_fit = texel_normals(scene, world, cfg.normal_model, cfg.scheme, T)
         n_true = texel_normals(scene, truth_f, cfg.normal_model, cfg.scheme, T)
         metrics["normal_mae_deg"] = normal_mae_deg(n_fit, n_true, scored)

@@ -26,6 +26,25 @@ def height_metrics(fit_world, true_world, observed, normal_fn=None):
     return {"height_rel_rmse": rel, "observed_fraction": float(observed.mean())}
 
 
+def height_error_by_scale(fit_world, true_world, observed, sigma_texels=4.0, wrap_u=True):
+    """The gauge-aligned height error split into its long wavelengths (a Gaussian low-pass of
+    ``sigma_texels``) and the rest, each as RMSE over the observed texels / the truth's spread
+    (the two add in quadrature to about the total). Shading sees the height through its slope,
+    so the longest wavelengths are what the images pin least: this says where an error sits."""
+    from scipy.ndimage import gaussian_filter
+    if not observed.any():
+        return None
+    diff, spread = gauge_aligned(fit_world, true_world, observed)
+    if not spread > 0:
+        return None
+    w = observed.astype(np.float64)
+    mode = ("nearest", "wrap") if wrap_u else "nearest"      # a lat-long map wraps in longitude
+    # a masked low-pass: the error and the mask blurred alike, so unobserved texels add nothing
+    low = gaussian_filter(diff * w, sigma_texels, mode=mode) / np.maximum(gaussian_filter(w, sigma_texels, mode=mode), 1e-6)
+    rms = lambda a: float(np.sqrt(np.mean(a[observed] ** 2)) / spread)
+    return {"sigma_texels": float(sigma_texels), "lowpass": rms(low), "rest": rms(diff - low)}
+
+
 def texel_normals(scene, height_world, model, scheme, T):
     """Perturbed unit normals at texel centres, (H, W, 3)."""
     H, W = height_world.shape
