@@ -8,7 +8,7 @@ from ._base.errors import BumpfitError
 
 
 def add_fit_options(p, positive_int, finite_float, iterations):
-    from ._fit.config import PIXEL_AREA, FitConfig
+    from ._fit.config import NOISE_FROM, PIXEL_AREA, FitConfig
     from ._scene.scene import LOBES
     d = FitConfig()
     p.add_argument("--optimizer", choices=("adam", "lbfgs", "ncg"), default=d.optimizer,
@@ -49,6 +49,11 @@ def add_fit_options(p, positive_int, finite_float, iterations):
                    help="at Adam iteration N of the last stage, weigh each pixel by its inverse noise variance, "
                         "estimated from how the residuals of a view's images spread about their mean (iteratively "
                         f"reweighted least squares, for a path tracer's uneven noise; README) (default {d.reweigh_at}: off)")
+    p.add_argument("--noise-from", choices=NOISE_FROM, default=d.noise_from,
+                   help="--reweigh-at's noise estimate: 'residuals' (how a view's images spread about their mean: a "
+                        "path tracer's environment noise) or 'pixel' (the model's own variance over each pixel's "
+                        "sub-samples: the antialiasing noise of targets that average their pixels by random samples; "
+                        f"needs --supersample 4 or more to measure it well; README) (default {d.noise_from})")
     p.add_argument("--env-blur", default=None, metavar="D1,D2,...",
                    help="a continuation: per stage of --schedule, blur the environment by D degrees (0: sharp), "
                         "e.g. --schedule 128x256,128x256,128x256 --env-blur 8,2,0")
@@ -122,7 +127,7 @@ def config_from_args(args, height_shape, normal_model, scheme, material_known=Tr
                      fit_albedo=args.fit_albedo if (args.fit_albedo != "none" or not unknown) else "constant",
                      fit_specular=args.fit_specular or unknown, fit_ior=args.fit_ior or unknown,
                      fit_env_scale=args.fit_env_scale or (unknown and environment),
-                     fit_falloff=args.fit_falloff or unknown, noise_weight=args.noise_weight, reweigh_at=args.reweigh_at,
+                     fit_falloff=args.fit_falloff or unknown, noise_weight=args.noise_weight, reweigh_at=args.reweigh_at, noise_from=args.noise_from,
                      env_blur=parse_blur(args.env_blur),
                      polish_iterations=(args.polish if args.polish is not None else
                                         (3 * args.iterations // 5 if unknown and args.optimizer == "adam" else 0)),

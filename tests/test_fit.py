@@ -243,6 +243,41 @@ def test_reweigh_by_noise_recovers_inverse_noise_variance(T):
     assert np.all(np.isfinite(r.height)) and np.isfinite(r.metrics["final_loss"])
 
 
+def test_pixel_variance_predicts_a_path_tracers_antialiasing_noise(T):
+    """pixel_variance over N: the noise of a Mitsuba render that averages each pixel by N random
+    samples (point lights, bumpfit's BSDF: antialiasing is its only noise), at the true height;
+    reweigh_by_pixel_variance then weighs the noisy pixels least, a pixel of the median lit
+    variance 1, within the clip; without sub-samples it is refused."""
+    from bumpfit._base.errors import BumpfitError
+    from bumpfit._render.mitsuba_plugin import render_mitsuba
+    scene, lights, _, truth = tiny_problem(T, texels=(16, 32), image=48, lights=4, ks=0.3)
+    lights = [lights[0], lights[1]]             # the front and the side: 180 deg lights only the back
+    true_scene = replace(scene, height=HeightField(truth / 0.01, scale=0.01, T=T))
+    spp = 16
+    noisy = render_mitsuba(true_scene, spp=spp, seed=1, lights=lights)
+    reference = render_mitsuba(true_scene, spp=1024, seed=2, lights=lights)
+    cfg = FitConfig(schedule=((16, 32),), supersample=8, reweigh_at=1, iterations=4, noise_from="pixel")
+    problem = ShaderProblem(scene, lights, noisy, 0.01, cfg, T)
+    view = problem.views[0]
+    exact = T.Float((truth / 0.01).ravel().astype(np.float32))
+    predicted = problem.pixel_variance(exact, (16, 32))[0]
+    for k in range(2):
+        err = (noisy[k] - reference[k]).reshape(-1, 3)[view.samples.pixels]
+        observed = (err ** 2).mean(1)                     # per pixel, the channels averaged
+        ratio = observed.mean() / (predicted[k].mean() / spp)
+        assert 0.6 < ratio < 1.6, ratio
+        assert np.corrcoef(observed, predicted[k])[0, 1] > 0.3
+    p5, p50, p95 = problem.reweigh_by_pixel_variance(exact, (16, 32))
+    w, v = np.array(view.weights[0]), predicted[0]
+    lit = v > 0
+    assert np.all(np.isfinite(w)) and w.min() >= 1 / 20 - 1e-6 and w.max() <= 20 + 1e-6 and p5 <= p50 <= p95
+    assert np.median(w[lit & (v > np.percentile(v[lit], 90))]) < 0.5 * np.median(w[lit & (v < np.percentile(v[lit], 10))])
+    with pytest.raises(BumpfitError, match="sub-samples"):
+        FitConfig(schedule=((16, 32),), reweigh_at=1, iterations=4, noise_from="pixel").validate()
+    with pytest.raises(BumpfitError, match="noise-from"):
+        FitConfig(noise_from="photons").validate()
+
+
 def test_env_blur_continuation_blurs_the_room_per_stage(T):
     """env_blur: the environment blurred per stage (a continuation); the blur keeps the map's
     power and spreads a spike; one blur per stage or a clear error."""

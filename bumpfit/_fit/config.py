@@ -23,6 +23,9 @@ LOSSES = ("l2", "l1", "huber")
 PIXEL_AREA = ("centre", "corrected")
 
 
+NOISE_FROM = ("residuals", "pixel")
+
+
 @dataclass
 class FitConfig:
     optimizer: str = "adam"
@@ -47,6 +50,9 @@ class FitConfig:
     reweigh_at: int = 0                   # > 0: at this Adam iteration of the last stage, each pixel's residual is
                                           # weighed by its inverse noise variance, estimated from the residuals
                                           # (ShaderProblem.reweigh_by_noise: iteratively reweighted least squares)
+    noise_from: str = "residuals"         # reweigh_at's noise estimate: "residuals" (how a view's images spread) or
+                                          # "pixel" (the model's variance over a pixel's sub-samples: the targets'
+                                          # antialiasing noise; ShaderProblem.reweigh_by_pixel_variance)
     huber_delta: float = 0.04             # Huber's knee, relative to the targets' mean radiance (the loss's pixels)
     lobe: str = "phong"                   # the specular lobe fitted when the material is unknown: phong or ggx
     polar_cap_deg: float = 20.0          # lat-long texels this close to a pole are scored apart (metrics)
@@ -103,6 +109,10 @@ class FitConfig:
             raise BumpfitError(f"--reweigh-at must lie in [0, the last stage's Adam iterations), got {self.reweigh_at}")
         if self.reweigh_at and (self.backend != "shader" or self.optimizer != "adam"):
             raise BumpfitError("--reweigh-at is implemented for the shader backend with --optimizer adam")
+        if self.noise_from not in NOISE_FROM:
+            raise BumpfitError(f"--noise-from must be one of {', '.join(NOISE_FROM)}, got {self.noise_from!r}")
+        if self.noise_from == "pixel" and self.reweigh_at and self.supersample < 2:
+            raise BumpfitError("--noise-from pixel needs sub-samples to measure a pixel's variance: pass --supersample 2 or more")
         if not (self.huber_delta > 0 and np.isfinite(self.huber_delta)):
             raise BumpfitError(f"--huber-delta must be > 0, got {self.huber_delta}")
         if self.levels < 1:

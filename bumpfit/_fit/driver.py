@@ -143,8 +143,8 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                     """The loss's weights from the noise the current fit leaves (IRLS)."""
                     material = mparam.material(v["m"]) if "m" in v else None
                     env_scale = mparam.env_scale(v["m"]) if "m" in v else None
-                    reweighed["weights_p5_p50_p95"] = problem.reweigh_by_noise(
-                        param.compose(v["x"]), shape, material, env_scale)
+                    how = problem.reweigh_by_pixel_variance if cfg.noise_from == "pixel" else problem.reweigh_by_noise
+                    reweighed["weights_p5_p50_p95"] = how(param.compose(v["x"]), shape, material, env_scale)
                 last = s + 1 == len(cfg.schedule)
                 if start_it < adam_iters:
                     variables = _run_adam(grads, param, cfg, variables, start_it, adam_iters,
@@ -192,7 +192,7 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
     if wrap_u:
         metrics["seen_fraction_with_caps"] = float(seen.mean())
     if reweighed:
-        metrics["noise_weights"] = {"at_iteration": cfg.reweigh_at, **reweighed}
+        metrics["noise_weights"] = {"at_iteration": cfg.reweigh_at, "from": cfg.noise_from, **reweighed}
     if cfg.fit_albedo == "constant":
         metrics["fitted_albedo"] = material_values["albedo"].tolist()
     if truth is not None:

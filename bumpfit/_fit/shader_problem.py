@@ -135,6 +135,7 @@ def view_samples(scene, T, supersample=1, pixel_mask=None, min_view_cos=0.0, nei
 
 
 NOISE_WINDOW = 9           # pixels: the noise estimate's window side (9 x 9: ~80 pixels x images x channels)
+PIXEL_NOISE_FLOOR = 0.3    # reweigh_by_pixel_variance: the variance its model does not see, times its median
 NOISE_WEIGHT_CLIP = 20.0   # the noise weights' range about their median: a pixel whose spread is ~0 (a
                            # window of few lanes) must not take the loss over
 
@@ -333,6 +334,17 @@ class ShaderProblem(Objective):
         """Per lane and light of one view: the pixel's mean radiance (Array3 over the lanes).
         With ``split``, two lists: the diffuse part per unit albedo and the rest (lobe, mirror),
         so that a constant albedo can be solved for in closed form (see ``loss``)."""
+        sums = self.sample_radiance(view, scene, split)
+        n = view.samples.block
+        if n > 1:
+            dr.eval(sums)       # all in one kernel: each block sum would otherwise recompute them
+            sums = [[type(s)(*(dr.block_sum(c, n) for c in s)) for s in row] for row in sums]
+        out = [[s / n for s in row] for row in sums]
+        return out if split else out[0]
+
+    def sample_radiance(self, view, scene, split=False):
+        """As ``pixel_radiance``, per sub-sample (``block`` consecutive lanes a pixel), as rows:
+        [per light] or, with ``split``, [diffuse per unit albedo per light, the rest per light]."""
         T, cfg = self.T, self.cfg
         scene = _spread(scene, view.samples.surface_pixels * view.samples.block, T)
         K = len(view.device_lights)
@@ -347,12 +359,65 @@ class ShaderProblem(Objective):
             rad = shade(scene, hs, normal, light, T, parts=split)
             for p, part in enumerate(rad if split else (rad,)):
                 sums[p][k] = part + env[p] if env is not None else part
-        n = view.samples.block
-        if n > 1:
-            dr.eval(sums)       # all in one kernel: each block sum would otherwise recompute them
-            sums = [[type(s)(*(dr.block_sum(c, n) for c in s)) for s in row] for row in sums]
-        out = [[s / n for s in row] for row in sums]
-        return out if split else out[0]
+        return sums
+
+    def pixel_variance(self, values, shape, material=None, env_scale=None):
+        """Per view, per image (numpy, one value per lane, None for a view without sub-samples):
+        the variance of the model's radiance over each pixel's sub-samples, the channels
+        averaged. A target that averages its pixel by N random samples (a path tracer's film)
+        errs by about this over N: its antialiasing noise, which is uneven (highlight edges,
+        the bilinear height's kinks at texel edges), and which the model predicts itself."""
+        T, projected = self.T, self.cfg.fit_albedo == "constant"
+        out = []
+        with dr.suspend_grad():
+            albedo = self.solve_albedo(values, shape, material, env_scale)[0] if projected else None
+            for view in self.views:
+                n = view.samples.block
+                if not view.samples.surface_pixels or n < 2:
+                    out.append(None)
+                    continue
+                rows = self.sample_radiance(view, self._with(view, values, shape, material, env_scale), split=projected)
+                samples = [albedo * s + r for s, r in zip(*rows)] if projected else rows[0]
+                dr.eval(samples)
+                owner = dr.arange(T.UInt, dr.width(samples[0])) // n       # each sub-sample's pixel
+                per_image = []
+                for img in samples:
+                    var = 0.0
+                    for c in range(3):
+                        mean = dr.block_sum(img[c], n) / n
+                        dev = img[c] - dr.gather(T.Float, mean, owner)     # two passes: no cancellation
+                        var = var + dr.block_sum(dev * dev, n) / (3 * (n - 1))
+                    per_image.append(np.array(var, dtype=np.float64))
+                out.append(per_image)
+        return out
+
+    def reweigh_by_pixel_variance(self, values, shape, material=None, env_scale=None):
+        """Weigh each pixel's residual by 1 / (v + v0), v the model's own variance over the
+        pixel's sub-samples (``pixel_variance``: the targets' antialiasing noise, to the scale
+        of their samples) and v0 PIXEL_NOISE_FLOOR times its median, for the noise and model
+        error it does not see; normalised to a median of 1 over every image, so that views and
+        lights keep their relative weights. Returns the weights' spread (5th, 50th, 95th
+        percentile), or None without sub-samples."""
+        per_view = self.pixel_variance(values, shape, material, env_scale)
+        every = [v for images in per_view if images is not None for v in images]
+        if not every:
+            return None
+        lit = np.concatenate(every)
+        lit = lit[lit > 0]          # pixels the light does not reach vary by nothing: not the noise's scale
+        if not lit.size:
+            return None
+        typical = float(np.median(lit))
+        v0 = PIXEL_NOISE_FLOOR * typical
+        scale = 1.0 / (typical + v0)            # a pixel of the median variance weighs 1
+        spread = []
+        for view, images in zip(self.views, per_view):
+            if images is None or view.prior_weights is None:
+                continue
+            ws = [np.clip(1.0 / (v + v0) / scale, 1.0 / NOISE_WEIGHT_CLIP, NOISE_WEIGHT_CLIP) for v in images]
+            view.weights = [self.T.Float((prior * w).astype(np.float32)) for prior, w in zip(view.prior_weights, ws)]
+            dr.make_opaque(view.weights)
+            spread += ws
+        return [float(q) for q in np.percentile(np.concatenate(spread), [5, 50, 95])] if spread else None
 
     def solve_albedo(self, values, shape, material=None, env_scale=None):
         """The constant RGB albedo that best explains the targets (linear least squares, per

@@ -155,7 +155,12 @@ def fitting(T, quick):
     # 8 x 8 sub-samples: the targets' bilinear height turns their normals at every texel edge, and
     # fewer sub-samples alias it (4 x 4 plateaus at 0.021 on 4096-spp targets, 8 x 8 at 0.009)
     ss = FIT_SUPERSAMPLE
-    methods = [("bumpfit adam, pyramid 5 (default)", dict(optimizer="adam", levels=5, supersample=ss)),
+    # the targets' noise is their antialiasing (point lights, random positions in each pixel),
+    # which the model's own variance over a pixel's sub-samples predicts: weighing each pixel by
+    # it after a fifth of the iterations (README: Which settings)
+    weighted = dict(reweigh_at=n_it // 5, noise_from="pixel")
+    methods = [(DEFAULT_FIT, dict(optimizer="adam", levels=5, supersample=ss)),
+               (WEIGHTED_FIT, dict(optimizer="adam", levels=5, supersample=ss, **weighted)),
                ("bumpfit lbfgs, pyramid 5", dict(optimizer="lbfgs", levels=5, supersample=ss))]
     if not quick:
         methods += [("bumpfit ncg, pyramid 5", dict(optimizer="ncg", levels=5, supersample=ss)),
@@ -178,7 +183,7 @@ def fitting(T, quick):
         summary[name] = {k: r.metrics[k] for k in ("height_rel_rmse", "normal_mae_deg", "seconds", "iterations")}
     h, log = mitsuba_recipe(flat, lights, targets, truth.shape, 0.01, iterations=40 if quick else 200, T=T,
                             on_iteration=lambda it, s, hw: height_metrics(hw, truth, mask) if (it + 1) % 10 == 0 else None)
-    name = "peer: Mitsuba recipe (bumpmap, direct 4 spp, Adam)"
+    name = RECIPE
     curves[name] = [(row["seconds"], row["height_rel_rmse"]) for row in log if "height_rel_rmse" in row]
     summary[name] = dict(height_metrics(h, truth, mask), seconds=log[-1]["seconds"], iterations=len(log))
     t0 = time.perf_counter()
@@ -191,20 +196,35 @@ def fitting(T, quick):
     return curves, summary, float(mask.mean())
 
 
+DEFAULT_FIT = "bumpfit adam, pyramid 5 (default)"
+WEIGHTED_FIT = "bumpfit adam, pyramid 5, weighed by pixel variance (--reweigh-at, --noise-from pixel)"
+RECIPE = "peer: Mitsuba recipe (bumpmap, direct 4 spp, Adam)"
+
+
+def _at_time(curve, t):
+    """A (seconds, error) curve's error at wall time t (its first point if it starts later)."""
+    before = [e for s, e in curve if s <= t]
+    return before[-1] if before else curve[0][1]
+
+
 def ratios(curves, summary):
-    """bumpfit's default against the recipe at equal wall time and to equal error."""
-    ours, rec = curves["bumpfit adam, pyramid 5 (default)"], curves["peer: Mitsuba recipe (bumpmap, direct 4 spp, Adam)"]
+    """bumpfit's default against the recipe at equal wall time and to equal error (and the
+    pixel-variance-weighted fit's error at the recipe's time)."""
+    ours, rec = curves[DEFAULT_FIT], curves[RECIPE]
     t_rec, e_rec = rec[-1]
-    at_t = [e for t, e in ours if t <= t_rec]
-    ours_at_equal_time = at_t[-1] if at_t else ours[0][1]
+    ours_at_equal_time = _at_time(ours, t_rec)
     rec_best = min(e for _, e in rec)
     ours_to_rec_best = next((t for t, e in ours if e <= rec_best), None)
     rec_to_ours_final = next((t for t, e in rec if e <= ours[-1][1]), None)
-    return {"height_error_ratio_at_equal_time": ours_at_equal_time / e_rec,
-            "recipe_seconds": t_rec, "recipe_final_error": e_rec, "bumpfit_error_at_that_time": ours_at_equal_time,
-            "time_ratio_to_reach_recipe_best_error": (ours_to_rec_best / t_rec) if ours_to_rec_best else None,
-            "recipe_reaches_bumpfit_final_error": rec_to_ours_final is not None,
-            "bumpfit_final_error": ours[-1][1], "bumpfit_seconds": ours[-1][0]}
+    out = {"height_error_ratio_at_equal_time": ours_at_equal_time / e_rec,
+           "recipe_seconds": t_rec, "recipe_final_error": e_rec, "bumpfit_error_at_that_time": ours_at_equal_time,
+           "time_ratio_to_reach_recipe_best_error": (ours_to_rec_best / t_rec) if ours_to_rec_best else None,
+           "recipe_reaches_bumpfit_final_error": rec_to_ours_final is not None,
+           "bumpfit_final_error": ours[-1][1], "bumpfit_seconds": ours[-1][0]}
+    if WEIGHTED_FIT in curves:
+        e_w = _at_time(curves[WEIGHTED_FIT], t_rec)
+        out.update(weighted_error_at_that_time=e_w, weighted_height_error_ratio_at_equal_time=e_w / e_rec)
+    return out
 
 
 # --- 4. scaling -----------------------------------------------------------------------------------
@@ -434,6 +454,8 @@ def _markdown(res):
     lines = [f"Measured {res['date']} on {res['machine']} (`bumpfit bench{' --quick' if res['quick'] else ''}`, one process).", "",
              "| comparison (same run) | result |", "|---|---|",
              f"| bumpfit default fit vs Mitsuba's recipe, at the recipe's wall time ({r['recipe_seconds']:.1f} s) | height error ratio {r['height_error_ratio_at_equal_time']:.3f} ({r['bumpfit_error_at_that_time']:.4f} vs {r['recipe_final_error']:.4f}) |",
+             *([f"| the same, the fit weighed by each pixel's variance over its sub-samples | height error ratio {r['weighted_height_error_ratio_at_equal_time']:.3f} ({r['weighted_error_at_that_time']:.4f}) |"]
+               if "weighted_height_error_ratio_at_equal_time" in r else []),
              "| time for bumpfit to reach the recipe's best error | "
              + (f"{r['time_ratio_to_reach_recipe_best_error']:.3f} x the recipe's time |" if r["time_ratio_to_reach_recipe_best_error"] else "n/a |"),
              f"| the recipe reaching bumpfit's final error ({r['bumpfit_final_error']:.4f}) | {'yes' if r['recipe_reaches_bumpfit_final_error'] else 'never (it plateaus)'} |",
