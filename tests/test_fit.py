@@ -276,6 +276,8 @@ def test_pixel_variance_predicts_a_path_tracers_antialiasing_noise(T):
         FitConfig(schedule=((16, 32),), reweigh_at=1, iterations=4, noise_from="pixel").validate()
     with pytest.raises(BumpfitError, match="noise-from"):
         FitConfig(noise_from="photons").validate()
+    with pytest.raises(BumpfitError, match="reweigh-at"):          # else it would silently do nothing
+        FitConfig(supersample=8, noise_from="pixel").validate()
 
 
 def test_env_blur_continuation_blurs_the_room_per_stage(T):

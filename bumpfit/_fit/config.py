@@ -111,7 +111,10 @@ class FitConfig:
             raise BumpfitError("--reweigh-at is implemented for the shader backend with --optimizer adam")
         if self.noise_from not in NOISE_FROM:
             raise BumpfitError(f"--noise-from must be one of {', '.join(NOISE_FROM)}, got {self.noise_from!r}")
-        if self.noise_from == "pixel" and self.reweigh_at and self.supersample < 2:
+        if self.noise_from == "pixel" and not self.reweigh_at:
+            raise BumpfitError("--noise-from pixel sets the weights --reweigh-at N applies: pass --reweigh-at "
+                               "(a fifth of the iterations, say)")
+        if self.noise_from == "pixel" and self.supersample < 2:
             raise BumpfitError("--noise-from pixel needs sub-samples to measure a pixel's variance: pass --supersample 2 or more")
         if not (self.huber_delta > 0 and np.isfinite(self.huber_delta)):
             raise BumpfitError(f"--huber-delta must be > 0, got {self.huber_delta}")
