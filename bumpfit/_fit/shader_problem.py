@@ -394,10 +394,12 @@ class ShaderProblem(Objective):
     def reweigh_by_pixel_variance(self, values, shape, material=None, env_scale=None):
         """Weigh each pixel's residual by 1 / (v + v0), v the model's own variance over the
         pixel's sub-samples (``pixel_variance``: the targets' antialiasing noise, to the scale
-        of their samples) and v0 PIXEL_NOISE_FLOOR times its median, for the noise and model
-        error it does not see; normalised to a median of 1 over every image, so that views and
-        lights keep their relative weights. Returns the weights' spread (5th, 50th, 95th
-        percentile), or None without sub-samples."""
+        of their samples) and v0 PIXEL_NOISE_FLOOR times its median over the lit pixels, for the
+        noise and model error it does not see (the floor 0.3: best of 0.03-3 on the bench's
+        targets, README). A pixel of that median variance weighs 1 in every image, so that views
+        and lights keep their relative weights; dark pixels (no light, no noise) weigh
+        (1 + floor) / floor. Returns the weights' spread (5th, 50th, 95th percentile), or None
+        without sub-samples."""
         per_view = self.pixel_variance(values, shape, material, env_scale)
         every = [v for images in per_view if images is not None for v in images]
         if not every:
