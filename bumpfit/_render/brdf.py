@@ -45,16 +45,47 @@ def as_knots(knots):
     return [k if isinstance(k, dr.ArrayBase) else float(k) for k in knots]
 
 
+def _catmull_rom_cardinal(d, absolute, select, minimum):
+    """The Catmull-Rom spline through a unit impulse at 0 (Keys' cubic, a = -1/2), at offset d:
+    1 at 0, 0 at every other integer, C1, support (-2, 2)."""
+    a = absolute(d)
+    near = (1.5 * a - 2.5) * a * a + 1.0
+    b = minimum(a, 2.0)                          # the outer piece is 0 at 2: clamping ends it there
+    far = ((-0.5 * b + 2.5) * b - 4.0) * b + 2.0
+    return select(a <= 1.0, near, far)
+
+
+def falloff_basis(x, k, K, absolute=np.abs, select=np.where, minimum=np.minimum, ghosts=None):
+    """Knot k's basis function of a falloff at x = sqrt(mu) (K - 1): the Catmull-Rom cardinal
+    spline (the K functions sum to 1 and reproduce lines). A C1 curve: piecewise-linear hats
+    put kinks at the knots, which a fit read as rings of residual round each light's and the
+    camera's direction and bent the height to explain (README). numpy by default; Dr.Jit with
+    (dr.abs, dr.select, dr.minimum). ``ghosts``: the cardinals of the two knots beyond the
+    ends, if the caller has them (they are shared by four of the K functions)."""
+    cardinal = lambda d: _catmull_rom_cardinal(d, absolute, select, minimum)
+    b = cardinal(x - k)
+    if k in (0, 1, K - 2, K - 1):
+        below, above = ghosts if ghosts is not None else (cardinal(x + 1.0), cardinal(x - K))
+        # the knots beyond the ends extrapolated linearly (2 t_0 - t_1, 2 t_{K-1} - t_{K-2}): the
+        # end slopes are the end secants, as the hats had them, and lines are reproduced exactly
+        b = b + {0: 2.0 * below, 1: -1.0 * below, K - 2: -1.0 * above, K - 1: 2.0 * above}[k]
+    return b
+
+
 def falloff_curve(mu, knots):
-    """A diffuse term's angular falloff t(mu), piecewise linear over ``knots`` (t at
-    sqrt(mu) = k / (K - 1), k = 0..K-1), as a sum of hat functions so that its gradient with
-    respect to each knot is a reduction, not a scatter into K slots shared by every lane."""
+    """A diffuse term's angular falloff t(mu) through ``knots`` (t at sqrt(mu) = k / (K - 1),
+    k = 0..K-1), C1 between them (falloff_basis), as a sum of basis functions so that its
+    gradient with respect to each knot is a reduction, not a scatter into K slots shared by
+    every lane."""
     knots = as_knots(knots)
     K = len(knots)
-    x = dr.sqrt(dr.clip(mu, 0.0, 1.0)) * (K - 1)
+    # clipped off 0: sqrt's derivative there is infinite, and a clamped cosine's zero times it a NaN
+    x = dr.sqrt(dr.clip(mu, 1e-12, 1.0)) * (K - 1)
+    ops = (dr.abs, dr.select, dr.minimum)
+    ghosts = tuple(_catmull_rom_cardinal(d, *ops) for d in (x + 1.0, x - K))
     t = 0.0
     for k, w in enumerate(knots):
-        t = t + w * dr.fmax(1.0 - dr.abs(x - k), 0.0)
+        t = t + w * falloff_basis(x, k, K, *ops, ghosts=ghosts)
     return t
 
 

@@ -41,7 +41,7 @@ import numpy as np
 from .._base.errors import BumpfitError
 from .._scene.environment import LatLongEnvironment, latlong_bilinear, latlong_directions, latlong_solid_angles
 from .._scene.scene import DirectionalLight
-from .brdf import FALLOFF_KNOTS, as_knots, coat_transmittance, schlick_f0
+from .brdf import FALLOFF_KNOTS, as_knots, coat_transmittance, falloff_basis, schlick_f0
 
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 GLOSSY_MODELS = ("prefiltered", "sampled", "quadrature")
@@ -244,10 +244,10 @@ _FALLOFF = {}
 
 def falloff_band_table(order: int) -> np.ndarray:
     """(FALLOFF_KNOTS, order + 1): per knot k, the Funk-Hecke factors of mu hat_k(mu) over those
-    of the clamped cosine, hat_k the knot's hat function (brdf.falloff_curve): the bands of a
+    of the clamped cosine, hat_k the knot's basis function (brdf.falloff_basis): the bands of a
     recovered falloff's kernel mu t(mu) are these rows weighted by the knots, linear in them."""
     if order not in _FALLOFF:
-        hat = lambda k: (lambda mu: mu * np.maximum(1.0 - np.abs(np.sqrt(mu) * (FALLOFF_KNOTS - 1) - k), 0.0))
+        hat = lambda k: (lambda mu: mu * falloff_basis(np.sqrt(mu) * (FALLOFF_KNOTS - 1), k, FALLOFF_KNOTS))
         _FALLOFF[order] = np.stack([kernel_band_ratios(hat(k), order, zero_band=0.0) for k in range(FALLOFF_KNOTS)])
     return _FALLOFF[order]
 
