@@ -41,7 +41,7 @@ def test_unit_knots_are_lambert(T):
         a = brdf_cos(n, l, v, 0.8, 0.0, 20.0, falloff=[1.0] * FALLOFF_KNOTS)
         b = brdf_cos(n, l, v, 0.8, 0.0, 20.0)
         assert abs(float(a[0]) - float(b[0])) < 1e-7
-    # the hat functions interpolate the knots and partition unity
+    # the basis functions interpolate the knots and partition unity
     mu = T.Float(np.linspace(0, 1, 101))
     assert np.allclose(np.array(falloff_curve(mu, [1.0] * FALLOFF_KNOTS)), 1.0, atol=1e-6)
     knots = list(np.linspace(0.2, 1.0, FALLOFF_KNOTS))
@@ -49,6 +49,29 @@ def test_unit_knots_are_lambert(T):
     assert np.allclose(np.array(falloff_curve(at, knots)), knots, atol=1e-6)
     # the sky's kernel mu t(mu) with t = 1 is the clamped cosine: its band ratios are 1
     assert np.allclose(falloff_band_table(6).sum(0)[[0, 1, 2, 4, 6]], 1.0, atol=1e-9)
+
+
+def test_falloff_is_smooth_through_its_knots_and_finite_at_grazing(T):
+    """C1: at every inner knot the slopes from the left and the right agree (piecewise-linear
+    hats' slopes jumped there, and a fit read the kinks as rings of residual, README); a line
+    through the knots is reproduced; at n . l <= 0 (a clamped cosine) the gradient is 0, not the
+    NaN of sqrt's infinite derivative at 0 times 0."""
+    import drjit as dr
+    from bumpfit._render.brdf import falloff_basis
+    K = FALLOFF_KNOTS
+    knots = np.random.default_rng(4).uniform(0.2, 1.0, K)
+    t = lambda x: sum(w * falloff_basis(x, k, K) for k, w in enumerate(knots))
+    h = 1e-6
+    for k in range(1, K - 1):
+        left, right = (t(k) - t(k - h)) / h, (t(k + h) - t(k)) / h
+        assert abs(left - right) < 1e-4 * max(1.0, abs(left)), (k, left, right)
+    x = np.linspace(0, K - 1, 301)
+    assert np.allclose(sum(k * falloff_basis(x, k, K) for k in range(K)), x, atol=1e-12)
+    mu = T.Float(np.array([-0.2, 0.0, 1e-9, 0.3], np.float32))
+    dr.enable_grad(mu)
+    dr.backward(dr.sum(falloff_curve(dr.fmax(mu, 0.0), list(knots))))
+    g = np.array(dr.grad(mu))
+    assert np.all(np.isfinite(g)) and g[0] == 0.0 and g[1] == 0.0
 
 
 @pytest.mark.parametrize("env", [False, True])
