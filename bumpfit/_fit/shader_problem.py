@@ -152,6 +152,11 @@ def _window_mean(values, pixels, camera):
     return total / np.maximum(uniform_filter(count.reshape(shape), NOISE_WINDOW, mode="constant").ravel()[pixels], 1e-12)
 
 
+def _weight_spread(weights):
+    """The noise weights' 5th, 50th and 95th percentile over every lane (None without any)."""
+    return [float(q) for q in np.percentile(np.concatenate(weights), [5, 50, 95])] if weights else None
+
+
 def _broadcast(v, width, T):
     """A one-element Dr.Jit value as a ``width``-lane copy, by a gather: adding it to a wide
     array instead would resize the unevaluated value itself in place (seen here), which breaks
@@ -416,10 +421,9 @@ class ShaderProblem(Objective):
             if images is None or view.prior_weights is None:
                 continue
             ws = [np.clip(1.0 / (v + v0) / scale, 1.0 / NOISE_WEIGHT_CLIP, NOISE_WEIGHT_CLIP) for v in images]
-            view.weights = [self.T.Float((prior * w).astype(np.float32)) for prior, w in zip(view.prior_weights, ws)]
-            dr.make_opaque(view.weights)
+            self._set_noise_weights(view, ws)
             spread += ws
-        return [float(q) for q in np.percentile(np.concatenate(spread), [5, 50, 95])] if spread else None
+        return _weight_spread(spread)
 
     def solve_albedo(self, values, shape, material=None, env_scale=None):
         """The constant RGB albedo that best explains the targets (linear least squares, per
@@ -505,12 +509,15 @@ class ShaderProblem(Objective):
             local = _window_mean(var, view.samples.pixels, view.scene.camera)
             local = local / max(float(np.median(local)), 1e-30)
             w = np.clip(1.0 / np.maximum(local, 1e-30), 1.0 / NOISE_WEIGHT_CLIP, NOISE_WEIGHT_CLIP)
-            view.weights = [self.T.Float((prior * w).astype(np.float32)) for prior in view.prior_weights]
-            dr.make_opaque(view.weights)
+            self._set_noise_weights(view, [w] * len(view.prior_weights))
             spread.append(w)
-        if not spread:
-            return None
-        return [float(q) for q in np.percentile(np.concatenate(spread), [5, 50, 95])]
+        return _weight_spread(spread)
+
+    def _set_noise_weights(self, view, per_image):
+        """The view's loss weights: each image's weights before reweighing times its noise weights
+        (one per lane), opaque so that the frozen loss reads them as inputs."""
+        view.weights = [self.T.Float((prior * w).astype(np.float32)) for prior, w in zip(view.prior_weights, per_image)]
+        dr.make_opaque(view.weights)
 
     def loss(self, values, shape, material=None, env_scale=None):
         """The image loss over every view plus the smoothness prior. With a constant albedo to
