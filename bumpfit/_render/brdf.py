@@ -55,17 +55,16 @@ def _catmull_rom_cardinal(d, absolute, select, minimum):
     return select(a <= 1.0, near, far)
 
 
-def falloff_basis(x, k, K, absolute=np.abs, select=np.where, minimum=np.minimum, ghosts=None):
+def falloff_basis(x, k, K, absolute=np.abs, select=np.where, minimum=np.minimum):
     """Knot k's basis function of a falloff at x = sqrt(mu) (K - 1): the Catmull-Rom cardinal
     spline (the K functions sum to 1 and reproduce lines). A C1 curve: piecewise-linear hats
     put kinks at the knots, which a fit read as rings of residual round each light's and the
     camera's direction and bent the height to explain (README). numpy by default; Dr.Jit with
-    (dr.abs, dr.select, dr.minimum). ``ghosts``: the cardinals of the two knots beyond the
-    ends, if the caller has them (they are shared by four of the K functions)."""
+    (dr.abs, dr.select, dr.minimum)."""
     cardinal = lambda d: _catmull_rom_cardinal(d, absolute, select, minimum)
     b = cardinal(x - k)
     if k in (0, 1, K - 2, K - 1):
-        below, above = ghosts if ghosts is not None else (cardinal(x + 1.0), cardinal(x - K))
+        below, above = cardinal(x + 1.0), cardinal(x - K)
         # the knots beyond the ends extrapolated linearly (2 t_0 - t_1, 2 t_{K-1} - t_{K-2}): the
         # end slopes are the end secants, as the hats had them, and lines are reproduced exactly
         b = b + {0: 2.0 * below, 1: -1.0 * below, K - 2: -1.0 * above, K - 1: 2.0 * above}[k]
@@ -81,11 +80,9 @@ def falloff_curve(mu, knots):
     K = len(knots)
     # clipped off 0: sqrt's derivative there is infinite, and a clamped cosine's zero times it a NaN
     x = dr.sqrt(dr.clip(mu, 1e-12, 1.0)) * (K - 1)
-    ops = (dr.abs, dr.select, dr.minimum)
-    ghosts = tuple(_catmull_rom_cardinal(d, *ops) for d in (x + 1.0, x - K))
     t = 0.0
     for k, w in enumerate(knots):
-        t = t + w * falloff_basis(x, k, K, *ops, ghosts=ghosts)
+        t = t + w * falloff_basis(x, k, K, dr.abs, dr.select, dr.minimum)
     return t
 
 
