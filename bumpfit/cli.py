@@ -10,6 +10,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from ._base.errors import BumpfitError
+from ._scene.scene import MITSUBA_SAMPLERS
 
 NORMAL_MODELS = ("exact", "tangent", "lecture", "mitsuba", "auto")
 SCHEMES = ("backward", "central", "bilinear", "bicubic")
@@ -107,7 +108,7 @@ def cmd_render(args):
         backend, why = choose_backend(scene, array_namespace())
         print(f"backend auto -> {why}")
     image = render_scene(scene, backend=backend, normal_model=model, scheme=scheme, spp=args.spp,
-                         seed=args.seed, normalization=args.normalization)
+                         seed=args.seed, normalization=args.normalization, sampler=args.sampler)
     check_finite(image)
     write_exr(out, image)
     write_png(preview, image, exposure=args.exposure)
@@ -141,7 +142,7 @@ def cmd_render_targets(args):
         lit = rotate_lights(replace(scene, lights=scene.lights[:1]), a)
         # each image its own seed: like photographs, no two share their noise
         images.append(render_scene(lit, backend=args.backend, normal_model=model, scheme=scheme, spp=args.spp,
-                                   seed=args.seed * len(angles) + k))
+                                   seed=args.seed * len(angles) + k, sampler=args.sampler))
         lights.append(lit.lights[0])
     h = scene.height
     write_targets(out, scene, lights, images, angles, h.shape, h.scale, model, scheme,
@@ -154,7 +155,7 @@ def _renderer(args, scene):
     if args.backend == "shader":
         return {"backend": "shader", "supersample": max(1, math.ceil(math.sqrt(args.spp)))}
     bsdf = scene.target_bsdf.type if scene.target_bsdf is not None else "bumpfit plugin"
-    return {"backend": "mitsuba", "spp": args.spp, "bsdf": bsdf,
+    return {"backend": "mitsuba", "spp": args.spp, "sampler": args.sampler, "bsdf": bsdf,
             "integrator": ("path (environment pass, max_depth 2) + direct (light pass)" if scene.environment is not None
                            else "direct")}
 
@@ -175,7 +176,7 @@ def _render_turntable(args, out, scene, model, scheme):
             rotations.append(shot.env_rotation @ env.rotation)
             shot_scene = replace(shot_scene, environment=env.with_frame(to_world=rotations[-1]))
         images.append(render_scene(shot_scene, backend=args.backend, normal_model=model, scheme=scheme, spp=args.spp,
-                                   seed=args.seed * len(shots) + k))
+                                   seed=args.seed * len(shots) + k, sampler=args.sampler))
     h = scene.height
     write_targets(out, scene, [s.light for s in shots], images, [s.light_deg for s in shots], h.shape, h.scale, model,
                   scheme, true_height=h.numpy() * h.scale, cameras=[s.camera for s in shots],
@@ -288,6 +289,9 @@ def build_parser():
     r.add_argument("--spp", type=_positive_int, default=16,
                    help="samples per pixel (Mitsuba: random; shader: a ceil(sqrt) x ceil(sqrt) grid); default 16")
     r.add_argument("--seed", type=int, default=0, help="Mitsuba's sampler seed")
+    r.add_argument("--sampler", choices=MITSUBA_SAMPLERS, default="independent",
+                   help="Mitsuba's sampler (default independent; multijitter: stratified, at 64 spp less noise under "
+                        "a sky than independent at 256, README)")
     r.add_argument("--exposure", type=_finite_float, default=1.0, help="preview PNG exposure multiplier")
     r.add_argument("--force", action="store_true", help="overwrite existing output files")
     _add_device_options(r)

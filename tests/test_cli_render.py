@@ -86,3 +86,19 @@ def test_default_environment_file_matches_the_code():
     """scenes/default_env.exr is a cache of default_environment(): it must not drift."""
     from bumpfit._scene.environment import default_environment
     assert np.allclose(read_exr("scenes/default_env.exr"), default_environment(64, 128), atol=1e-6)
+
+
+def test_mitsuba_stratified_sampler_renders_with_less_noise(tmp_path):
+    """--sampler reaches Mitsuba: two seeds of a stratified (multijitter) render of the sky-lit
+    sphere differ less than two seeds of independent sampling at the same spp."""
+    spread = {}
+    for sampler in ("independent", "multijitter"):
+        imgs = []
+        for seed in (1, 2):
+            out = tmp_path / f"{sampler}{seed}.exr"
+            assert main(["render", "scenes/sphere_env.xml", "--out", str(out), "--backend", "mitsuba", "--res", "32", "32",
+                         "--spp", "64", "--seed", str(seed), "--sampler", sampler]) == 0
+            imgs.append(read_exr(out))
+        assert np.all(np.isfinite(imgs[0]))
+        spread[sampler] = np.abs(imgs[0] - imgs[1]).mean() / imgs[0].mean()
+    assert spread["multijitter"] < 0.7 * spread["independent"]

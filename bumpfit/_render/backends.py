@@ -19,7 +19,8 @@ def make_normalizer(spec: str):
 
 
 def render_scene(scene, backend="shader", normal_model="tangent", scheme="bilinear", spp=16, seed=0,
-                 normalization="exact", integrator=None, passes="separate", environment_emitter=None):
+                 normalization="exact", integrator=None, passes="separate", environment_emitter=None,
+                 sampler="independent"):
     """Render the scene's lights together (summed) into an (H, W, 3) float32 array.
 
     Mitsuba, ``passes="separate"`` (default): light is additive, so the environment (``path``
@@ -50,7 +51,7 @@ def render_scene(scene, backend="shader", normal_model="tangent", scheme="biline
             raise BumpfitError("an environment emitter replaces the environment pass: use passes='separate'")
         if passes == "joint" or (scene.environment is None and len(scene.lights) <= 1):
             integ = integrator or ("path" if scene.environment is not None else "direct")
-            img = mi.render(mi.load_dict(scene_dict(scene, normal_model, scheme, integ, max_depth=2)), spp=spp, seed=seed)
+            img = mi.render(mi.load_dict(scene_dict(scene, normal_model, scheme, integ, max_depth=2, sampler=sampler)), spp=spp, seed=seed)
             return np.array(img, dtype=np.float32)[..., :3]
         parts = []
         if scene.environment is not None:
@@ -58,7 +59,7 @@ def render_scene(scene, backend="shader", normal_model="tangent", scheme="biline
         parts += [(replace(scene, lights=[light], environment=None), integrator or "direct") for light in scene.lights]
         total = 0.0
         for k, (part, integ) in enumerate(parts):
-            d = scene_dict(part, normal_model, scheme, integ, max_depth=2)
+            d = scene_dict(part, normal_model, scheme, integ, max_depth=2, sampler=sampler)
             if environment_emitter is not None and part.environment is not None:
                 d["environment"] = environment_emitter(part.environment)
             ms = mi.load_dict(d)

@@ -197,11 +197,15 @@ def _mitsuba_material(spec, albedo, height):
             "use_shadowing_function": False, "flip_invalid_normals": False}
 
 
-def scene_dict(scene, normal_model="tangent", scheme="bilinear", integrator="direct", max_depth=3) -> dict:
+def scene_dict(scene, normal_model="tangent", scheme="bilinear", integrator="direct", max_depth=3,
+               sampler="independent") -> dict:
     """A Mitsuba scene dict for ``scene`` (perspective camera, box pixel filter)."""
     import mitsuba as mi
     from .._scene.environment import CubeMapEnvironment, LatLongEnvironment
     from .._scene.scene import DirectionalLight, PointLight
+    from .._scene.scene import MITSUBA_SAMPLERS
+    if sampler not in MITSUBA_SAMPLERS:
+        raise BumpfitError(f"unknown Mitsuba sampler {sampler!r}; choose from {', '.join(MITSUBA_SAMPLERS)}")
     register()
     cam = scene.camera
     if cam.orthographic:
@@ -214,7 +218,7 @@ def scene_dict(scene, normal_model="tangent", scheme="bilinear", integrator="dir
                                                                up=list(map(float, cam.up))),
                     "film": {"type": "hdrfilm", "width": cam.width, "height": cam.height,
                              "rfilter": {"type": "box"}, "pixel_format": "rgb"},
-                    "sampler": {"type": "independent"}},
+                    "sampler": {"type": sampler}},
          "surface": dict(scene.surface.mitsuba_dict(), bsdf=bsdf_dict(scene, normal_model, scheme))}
     for k, light in enumerate(scene.lights):
         if isinstance(light, PointLight):

@@ -62,6 +62,8 @@ class Material:
 
 
 MITSUBA_MATERIALS = ("diffuse", "roughplastic")
+# Mitsuba's samplers for target renders: independent draws, or stratified ones (less noise at equal spp)
+MITSUBA_SAMPLERS = ("independent", "stratified", "multijitter", "ldsampler", "orthogonal")
 
 
 @dataclass
