@@ -143,19 +143,21 @@ def test_environment_rotation_turns_the_lighting(T):
         LatLongEnvironment(img, T=T, to_world=2 * np.eye(3))
 
 
-def _env_loss(T64, texels, values, albedo, ks, shininess, scale, env, glossy):
-    """A tiny env-lit loss whose every input may be a Dr.Jit variable."""
+def _env_loss(T64, texels, values, albedo, ks, shininess, scale, env, glossy, ior=None):
+    """A tiny env-lit loss whose every input may be a Dr.Jit variable (a GGX lobe with an ior)."""
     import drjit as dr
     env = env.with_frame(scale=scale)
-    m = Material(albedo=albedo, ks=ks, shininess=shininess, kr=0.05)
+    m = Material(albedo=albedo, ks=ks, shininess=shininess, kr=0.05, ior=ior, lobe="phong" if ior is None else "ggx")
     hf = HeightField.from_values(values, texels, 0.01, True, T=T64)
     scene = _sphere_scene(T64, env, m, res=12, height=hf, lights=[rotating_light(30, elevation_deg=20)])
     imgs = render(scene, scheme="bicubic", env_options=EnvLightingOptions(glossy=glossy, glossy_samples=4), T=T64)
     return sum(dr.sum(dr.square(c)) for c in imgs[0])
 
 
-@pytest.mark.parametrize("glossy", ["sampled", "prefiltered"])
-def test_environment_terms_gradients_match_central_differences(T64, glossy):
+@pytest.mark.parametrize("glossy,lobe", [("sampled", "phong"), ("prefiltered", "phong"), ("sampled", "ggx"),
+                                         ("prefiltered", "ggx")])
+def test_environment_terms_gradients_match_central_differences(T64, glossy, lobe):
+    """The GGX lobe adds its coat index, read through the albedo table linearly in the index."""
     import drjit as dr
     rng = np.random.default_rng(3)
     texels = (6, 12)
@@ -164,6 +166,8 @@ def test_environment_terms_gradients_match_central_differences(T64, glossy):
     env = LatLongEnvironment(env_img, T=T64)
     params = {"height": D0, "albedo": np.array([0.6, 0.4, 0.2]), "ks": np.array([0.3]), "shininess": np.array([30.0]),
               "scale": np.array([1.5])}
+    if lobe == "ggx":
+        params["ior"] = np.array([1.52])               # between the table's nodes (1.50, 1.55)
 
     def loss_at(p, grad_key=None):
         arrays = {}
@@ -175,7 +179,7 @@ def test_environment_terms_gradients_match_central_differences(T64, glossy):
         albedo = T64.Array3(*(dr.gather(T64.Float, arrays["albedo"], c) for c in range(3)))
         L = _env_loss(T64, texels, arrays["height"], albedo, dr.gather(T64.Float, arrays["ks"], 0),
                       dr.gather(T64.Float, arrays["shininess"], 0), dr.gather(T64.Float, arrays["scale"], 0),
-                      env, glossy)
+                      env, glossy, dr.gather(T64.Float, arrays["ior"], 0) if "ior" in arrays else None)
         if grad_key is None:
             return float(L[0])
         dr.backward(L)
@@ -187,7 +191,7 @@ def test_environment_terms_gradients_match_central_differences(T64, glossy):
         for idx in ([0, 17, 40] if key == "height" else range(len(value))):
             direction = np.zeros_like(value)
             direction[idx] = 1.0
-            eps = fd_step(max(abs(value[idx]), 1.0))
+            eps = fd_step(max(abs(value[idx]), 1.0)) if key != "ior" else 1e-4     # within one table cell
             fd = central_difference(lambda x: loss_at(dict(params, **{key: x})), value, direction, eps)
             assert g[idx] == pytest.approx(fd, rel=1e-5, abs=1e-9 * max(1.0, abs(fd))), (key, idx, g[idx], fd)
 
@@ -353,6 +357,13 @@ def test_fit_renders_with_the_environment(env_targets, tmp_path):
     assert np.abs(fit0 - t.images[0]).mean() < 0.2 * np.abs(t.images[0]).mean()
     metrics = json.loads((out / "metrics.json").read_text())
     assert np.isfinite(metrics["final_loss"])
+
+
+def test_fit_reads_the_sky_through_a_ggx_stack(env_targets, tmp_path):
+    out = tmp_path / "fit"
+    assert main(["fit", "--targets", str(env_targets), "--out", str(out), "--iterations", "3", "--no-progress",
+                 "--env-glossy", "prefiltered", "--env-glossy-kernel", "ggx"]) == 0
+    assert np.isfinite(json.loads((out / "metrics.json").read_text())["final_loss"])
 
 
 def test_shared_weight_default_follows_what_the_targets_state(env_targets, tmp_path):

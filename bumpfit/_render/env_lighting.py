@@ -19,7 +19,10 @@ The map is split once, on the host, into
     e' and linear in log e' between them, read at the lobe's dominant direction (the mirror
     direction R leaned towards n' as the lobe widens) and weighted by the lobe's directional
     albedo A(e, n' . v) (a table integrated once): exact for a constant sky, smooth in n' and
-    e, one trilinear lookup. ``sampled`` (the default) draws ``glossy_samples`` half vectors
+    e, one trilinear lookup. With ``glossy_kernel="ggx"`` the stack is convolved with the GGX
+    lobe of the same alpha instead (D of the half angle, ggx_bands): its long tails carry a
+    bright window's light far from its mirror image, which a Phong stack misses (tests/test_ggx.py;
+    README: it did not help the demo's fits). ``sampled`` (the default) draws ``glossy_samples`` half vectors
     from the lobe, each reading that stack a little sharper than the lobe; ``quadrature``
     averages half vectors drawn from the lobe (a rank-1 lattice shared by a pixel's
     sub-samples) over a box-filtered sky: it follows the lobe's true shape at oblique views
@@ -41,10 +44,11 @@ import numpy as np
 from .._base.errors import BumpfitError
 from .._scene.environment import LatLongEnvironment, latlong_bilinear, latlong_directions, latlong_solid_angles
 from .._scene.scene import DirectionalLight
-from .brdf import FALLOFF_KNOTS, as_knots, coat_transmittance, falloff_basis, schlick_f0
+from .brdf import FALLOFF_KNOTS, as_knots, coat_transmittance, falloff_basis, smith_g1_over_cos, transmittance
 
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 GLOSSY_MODELS = ("prefiltered", "sampled", "quadrature")
+GLOSSY_KERNELS = ("phong", "ggx")
 PHONG_LEVELS = tuple(2.0 ** k for k in range(9))      # e' = 1 ... 256 (Blinn-Phong e = 4 ... 1024)
 PREFILTER_BAND = 48                                    # spherical-harmonic bands of the prefiltered sky
 PREFILTER_ROWS = 65                                    # the prefiltered maps: 65 x 128 texels
@@ -55,6 +59,7 @@ class EnvLightingOptions:
     sh_order: int = 8              # diffuse sky: spherical-harmonic bands 0..sh_order (2 = RH01's 9)
     glossy: str = "sampled"        # the sky's glossy lobe: prefiltered | sampled | quadrature
     glossy_samples: int = 12       # sampled, quadrature: directions per sample
+    glossy_kernel: str = "phong"   # prefiltered: the stack's lobe shape, phong | ggx (a GGX lobe's long tails)
     read_blur: float = 3.0         # sampled: it reads the sky prefiltered at e' = read_blur * e (>= 1)
     glossy_rows: int = 0           # quadrature: rows of the box-filtered sky it reads (0: 64)
     pixel_shift: bool = False      # quadrature: shift the pattern per pixel (noise-like error) or not (smooth in n')
@@ -72,6 +77,8 @@ class EnvLightingOptions:
             raise BumpfitError("glossy_samples must be at least 1")
         if not self.read_blur >= 1.0:
             raise BumpfitError(f"read_blur must be at least 1 (the read's blur narrower than the lobe), got {self.read_blur}")
+        if self.glossy_kernel not in GLOSSY_KERNELS:
+            raise BumpfitError(f"unknown glossy kernel {self.glossy_kernel!r}; choose from {', '.join(GLOSSY_KERNELS)}")
         if self.glossy not in GLOSSY_MODELS:
             raise BumpfitError(f"unknown glossy model {self.glossy!r}; choose from {', '.join(GLOSSY_MODELS)}")
         return self
@@ -194,6 +201,28 @@ def phong_bands(order: int, exponents) -> np.ndarray:
     return (P * w) @ (mu[:, None] ** e[None]) * (e + 1)[None]
 
 
+def ggx_bands(order: int, exponents) -> np.ndarray:
+    """Funk-Hecke factors (order + 1, len(exponents)) of the GGX lobe seen from the normal, in
+    place of phong_bands' Phong lobe of the same width: at v = n the light from w is weighted by
+    D(h) (the cosines cancel: f cos = D G F / (4 n . v)), h at half w's angle from the mirror
+    direction, cut at the tangent plane; alpha^2 = 2 / (4 e' + 2), e' the Phong exponent about
+    the mirror direction (e = 4 e' about n). Normalised (lambda_0 = 1); quadrature in the half
+    angle, where the narrowest lobe (e' = 256, alpha 0.044) is still ~50 nodes wide."""
+    x, w = np.polynomial.legendre.leggauss(2048)
+    th, w = (x + 1) * np.pi / 8, w * np.pi / 8                  # half angle in [0, pi / 4]: mu = cos 2 th >= 0
+    mu = np.cos(2 * th)
+    P = [np.ones_like(mu), mu]
+    for l in range(2, order + 1):
+        P.append(((2 * l - 1) * mu * P[-1] - (l - 1) * P[-2]) / l)
+    P = np.stack(P[:order + 1])                                             # L+1, n
+    a2 = 2.0 / (4.0 * np.asarray(exponents, float) + 2.0)
+    t2 = np.tan(th) ** 2
+    D = a2[None] / (np.cos(th)[:, None] ** 4 * (a2[None] + t2[:, None]) ** 2)   # n, levels (1 / pi dropped)
+    dmu = (2 * np.sin(2 * th) * w)[:, None]
+    K = D * dmu
+    return (P @ K) / K.sum(0)[None]
+
+
 COAT_IORS = np.linspace(1.0, 3.0, 41)
 _COAT = {}
 
@@ -284,15 +313,21 @@ def lobe_albedo_table():
 
 
 def ggx_albedo_tables():
-    """The GGX lobe's directional albedo (ks = 1, see brdf.ggx_lobe_cos) split by Schlick's
-    Fresnel, E(e, mu) = F0 E1 + (1 - F0) E2, on lobe_albedo_table's grid; alpha from the lobe
-    width e. Half vectors drawn from D(h) (n . h) on a 256 x 256 grid: the estimator of
-    int f cos dw is F G (v . h) / ((n . v)(n . h))."""
+    """The GGX lobe's directional albedo (ks = 1, see brdf.ggx_lobe_cos) with the exact
+    unpolarised Fresnel, E(ior, e, mu): (len(COAT_IORS), *lobe_albedo_table's grid), alpha from
+    the lobe width e. Half vectors drawn from D(h) (n . h) on a 256 x 256 grid: the estimator of
+    int f cos dw is F G (v . h) / ((n . v)(n . h)). F depends on v . h alone, so each (e, mu)
+    bins its weights by v . h (1024 bins) and the indices take F at the bins. (Schlick's F
+    here left the table 10-20% below roughplastic's albedo at n . v = 0.4-0.8, where it is
+    ~25% low for a dielectric of index 1.5: tests/test_ggx.py.)"""
     if "ggx" not in _ALBEDO:
         log_e, mus, _ = lobe_albedo_table()
         g = (np.arange(256) + 0.5) / 256
         u1, u2 = (x.ravel() for x in np.meshgrid(g, g, indexing="ij"))
-        e1, e2 = np.zeros((len(log_e), len(mus))), np.zeros((len(log_e), len(mus)))
+        bins = 1024
+        centres = (np.arange(bins) + 0.5) / bins
+        fresnel = 1.0 - transmittance(centres[None, :], COAT_IORS[:, None])      # iors, bins
+        table = np.zeros((len(COAT_IORS), len(log_e), len(mus)))
         g1 = lambda mu, a2: 2 * mu / (mu + np.sqrt(a2 + (1 - a2) * mu * mu))
         for a, le in enumerate(log_e):
             a2 = 2.0 / (2.0 ** le + 2.0)
@@ -305,9 +340,9 @@ def ggx_albedo_tables():
                 nl = (2 * vh[:, None] * h - v)[:, 2]
                 ok = (vh > 0) & (nl > 0)
                 w = np.where(ok, g1(np.clip(nl, 0, 1), a2) * g1(mu, a2) * vh / (mu * ch), 0.0)
-                e1[a, b] = w.mean()
-                e2[a, b] = (w * np.clip(1 - vh, 0, 1) ** 5).mean()
-        _ALBEDO["ggx"] = (e1, e2)
+                by_vh = np.bincount(np.minimum((np.clip(vh, 0, 1) * bins).astype(int), bins - 1), w, bins)
+                table[:, a, b] = fresnel @ by_vh / len(w)
+        _ALBEDO["ggx"] = table
     return _ALBEDO["ggx"]
 
 
@@ -416,7 +451,7 @@ class EnvironmentLighting:
     """An environment's suns, diffuse sky and glossy sky, ready for the shader."""
 
     DRJIT_STRUCT = {"sh": list, "suns": list, "glossy_sky": object, "prefiltered": object, "albedo_table": object,
-                    "ggx_tables": tuple}
+                    "ggx_table": object}
 
     def __init__(self, env, options: EnvLightingOptions):
         options.validate()
@@ -446,8 +481,8 @@ class EnvironmentLighting:
         # the lobes' directional albedos (every glossy model: a GGX lobe rescales by them)
         dtype = np.float64 if self.T.double else np.float32
         self.albedo_table = self.T.Float(lobe_albedo_table()[2].astype(dtype).ravel())
-        self.ggx_tables = tuple(self.T.Float(t.astype(dtype).ravel()) for t in ggx_albedo_tables())
-        dr.make_opaque(self.albedo_table, *self.ggx_tables)
+        self.ggx_table = self.T.Float(ggx_albedo_tables().astype(dtype).ravel())
+        dr.make_opaque(self.albedo_table, self.ggx_table)
         self.power_share_of_suns = float(sum(e @ LUMINANCE for e in self.sun_irradiance)) / max(
             float(((radiance @ LUMINANCE) * omega).sum()), 1e-30)
 
@@ -468,12 +503,14 @@ class EnvironmentLighting:
         return other
 
     def _prefilter(self, sky):
-        """The sky convolved with normalised Phong lobes at PHONG_LEVELS, stacked (K, H, W, 3)."""
+        """The sky convolved with normalised Phong (or GGX, options.glossy_kernel) lobes at
+        PHONG_LEVELS, stacked (K, H, W, 3)."""
         T, L = self.T, PREFILTER_BAND
         coeffs = sh_project_exact(sky, L)                                          # (L+1)^2, 3
         ls = np.concatenate([[l] * (2 * l + 1) for l in range(L + 1)])
         out_dirs = latlong_directions(PREFILTER_ROWS, 2 * (PREFILTER_ROWS - 1))
-        lam = phong_bands(L, PHONG_LEVELS)[ls]                                  # K, levels
+        bands = ggx_bands if self.options.glossy_kernel == "ggx" else phong_bands
+        lam = bands(L, PHONG_LEVELS)[ls]                                        # K, levels
         c = (coeffs[:, None, :] * lam[:, :, None]).reshape(len(ls), -1)          # K, levels * 3
         maps = sh_reconstruct(c, out_dirs, L).reshape(*out_dirs.shape[:2], len(PHONG_LEVELS), 3)
         stack = np.clip(np.moveaxis(maps, 2, 0), 0, None)   # truncation can ring below zero near dark regions
@@ -515,14 +552,12 @@ class EnvironmentLighting:
         if self.options.glossy == "quadrature":
             value = self.glossy_quadrature(n, n_geo, v, ks, shininess, pixel_id, sub_sample, samples_per_pixel, rows)
         elif self.options.glossy == "sampled":
-            value = self.glossy_sampled(n, n_geo, v, ks, shininess, sub_sample, samples_per_pixel)
+            value = self.glossy_sampled(n, n_geo, v, ks, shininess, sub_sample, samples_per_pixel, lobe)
         else:
             value = self.glossy_prefiltered(n, v, ks, shininess)
         if lobe == "ggx":
             log_e, mu = dr.log2(dr.fmax(shininess, 1.0)), dr.clip(dr.dot(n, v), 0.0, 1.0)
-            f0 = schlick_f0(ior)
-            ggx = f0 * self._albedo(log_e, mu, self.ggx_tables[0]) + (1.0 - f0) * self._albedo(log_e, mu, self.ggx_tables[1])
-            value = value * (ggx / dr.maximum(self._albedo(log_e, mu), 1e-6))
+            value = value * (self._ggx_albedo(log_e, mu, ior) / dr.maximum(self._albedo(log_e, mu), 1e-6))
         return value
 
     def _prefiltered_trilinear(self, w_local, log_e_prime):
@@ -532,11 +567,14 @@ class EnvironmentLighting:
         t = level - T.Float(k0)
         return dr.lerp(self._prefiltered_at(w_local, k0), self._prefiltered_at(w_local, k0 + 1), t)
 
-    def glossy_sampled(self, n, n_geo, v, ks, shininess, sub_sample=0, samples_per_pixel=1):
+    def glossy_sampled(self, n, n_geo, v, ks, shininess, sub_sample=0, samples_per_pixel=1, lobe="phong"):
         """ks A(e, n . v) sum_j w_j P(w_j) / sum_j w_j: ``glossy_samples`` half vectors drawn
         from the lobe itself (its true shape at oblique views and its cut at both tangent
         planes), each reading the sky prefiltered at e' = read_blur e, a blur narrow against the
-        lobe that keeps few directions smooth, and drawn from a lobe narrowed by as much."""
+        lobe that keeps few directions smooth, and drawn from a lobe narrowed by as much. A GGX
+        lobe draws GGX half vectors (D(h) n . h), weighted by Smith's G1 at w and (v . h) / (n . h),
+        so its long tails and its shape at oblique views are its own (glossy() then exchanges
+        the Blinn-Phong albedo for the GGX one, the weights' ratio being exact under a constant sky)."""
         T, M, S = self.T, self.options.glossy_samples, int(samples_per_pixel)
         t, b = _frame(n, T)
         sub = T.Float(sub_sample) if isinstance(sub_sample, dr.ArrayBase) else float(sub_sample)
@@ -548,8 +586,9 @@ class EnvironmentLighting:
         # (hall.exr, Lambert + glossy against Mitsuba: 1.60% -> 1.17% at the same cost, README)
         e_s = e / (1.0 - 1.0 / (4.0 * self.options.read_blur))
         num, den = 0.0, 0.0
+        draw = _ggx_sample if lobe == "ggx" else _lobe_sample
         for j in range(M):
-            w, weight = _lobe_sample(j, sub, S, M, 0.0, 0.5 / M, e_s, n, t, b, n_geo, v)
+            w, weight = draw(j, sub, S, M, 0.0, 0.5 / M, e_s, n, t, b, n_geo, v)
             num = num + weight * self._prefiltered_trilinear(self.env.to_local(w), log_read)
             den = den + weight
         nv = dr.dot(n, v)
@@ -580,7 +619,7 @@ class EnvironmentLighting:
         value = dr.lerp(lo, hi, t) * (albedo * ks)
         return dr.select(nv > 0, value, 0.0)
 
-    def _albedo(self, log_e, mu, table=None):
+    def _albedo(self, log_e, mu, table=None, offset=0):
         T = self.T
         table = self.albedo_table if table is None else table
         log_es, mus, _ = lobe_albedo_table()
@@ -589,8 +628,22 @@ class EnvironmentLighting:
         i0 = dr.minimum(T.Int(dr.floor(x)), len(log_es) - 2)
         j0 = dr.minimum(T.Int(dr.floor(y)), len(mus) - 2)
         fx, fy = x - T.Float(i0), y - T.Float(j0)
-        at = lambda i, j: dr.gather(T.Float, table, T.UInt(i * len(mus) + j))
+        at = lambda i, j: dr.gather(T.Float, table, T.UInt(offset + i * len(mus) + j))
         return dr.lerp(dr.lerp(at(i0, j0), at(i0, j0 + 1), fy), dr.lerp(at(i0 + 1, j0), at(i0 + 1, j0 + 1), fy), fx)
+
+    def _ggx_albedo(self, log_e, mu, ior):
+        """E(ior, e, mu) from ggx_albedo_tables, linear in the index between its grid's nodes
+        (ior None: 1.5, plastic's; beyond the grid: its ends)."""
+        T = self.T
+        ior = 1.5 if ior is None else ior
+        x = dr.clip((ior - float(COAT_IORS[0])) / float(COAT_IORS[1] - COAT_IORS[0]), 0.0, len(COAT_IORS) - 1.0)
+        k0 = dr.minimum(T.Int(dr.floor(x)), len(COAT_IORS) - 2) if isinstance(x, dr.ArrayBase) else min(int(x), len(COAT_IORS) - 2)
+        t = x - (T.Float(k0) if isinstance(k0, dr.ArrayBase) else k0)
+        log_es, mus, _ = lobe_albedo_table()
+        size = len(log_es) * len(mus)
+        lo = self._albedo(log_e, mu, self.ggx_table, offset=k0 * size)
+        hi = self._albedo(log_e, mu, self.ggx_table, offset=(k0 + 1) * size)
+        return dr.lerp(lo, hi, t)
 
     def _prefiltered_at(self, w, level):
         """Bilinear lookup of level ``level`` (Int) of the prefiltered stack at local directions w."""
@@ -634,6 +687,25 @@ def _lobe_sample(j, sub, S, M, shift1, shift2, e, n, t, b, n_geo, v):
     w = 2.0 * vh * h - v
     nw = dr.dot(n, w)
     return w, dr.select((vh > 0) & (nw > 0) & (dr.dot(n_geo, w) > 0), nw * vh, 0.0)
+
+
+def _ggx_sample(j, sub, S, M, shift1, shift2, e, n, t, b, n_geo, v):
+    """_lobe_sample's lattice point drawn from the GGX lobe of width e (alpha^2 = 2 / (e + 2)):
+    h from D(h) (n . h), whose estimator of int f cos dw is F G (v . h) / ((n . v)(n . h)); the
+    factors common to a point's draws (F, G1(v) / n . v) cancel in the weights' ratio."""
+    a2 = 2.0 / (e + 2.0)
+    u1 = _frac((j + (sub + 0.5) / S) / M + shift1)
+    u2 = _frac((j * S + sub) * _GOLDEN + shift2)
+    cos_h = dr.sqrt((1.0 - u1) / dr.maximum(1.0 + (a2 - 1.0) * u1, 1e-12))
+    sin_h = dr.safe_sqrt(1.0 - cos_h * cos_h)
+    sp, cp = dr.sincos(2.0 * math.pi * u2)
+    h = (sin_h * cp) * t + (sin_h * sp) * b + cos_h * n
+    vh = dr.dot(v, h)
+    w = 2.0 * vh * h - v
+    nw = dr.dot(n, w)
+    g1 = smith_g1_over_cos(dr.fmax(nw, 0.0), a2) * dr.fmax(nw, 0.0)
+    ok = (vh > 0) & (nw > 0) & (dr.dot(n_geo, w) > 0)
+    return w, dr.select(ok, g1 * vh / dr.maximum(cos_h, 1e-6), 0.0)
 
 
 def lighting_of(env, options: EnvLightingOptions | None = None) -> EnvironmentLighting:
