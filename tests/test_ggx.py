@@ -158,7 +158,7 @@ def test_ggx_bands_are_the_lobes_convolution():
     order, e_prime = 12, 16.0
     lam = ggx_bands(order, [e_prime])[:, 0]
     a2 = 2.0 / (4 * e_prime + 2)
-    gamma = np.linspace(0.0, np.pi / 2, 200001)                 # angle from R, the trapezoid rule in gamma
+    gamma = np.linspace(0.0, np.pi / 2, 20001)                  # angle from R, the trapezoid rule in gamma
     th = gamma / 2
     D = a2 / (np.cos(th) ** 4 * (a2 + np.tan(th) ** 2) ** 2)
     weight = D * np.sin(gamma)

@@ -206,10 +206,11 @@ def ggx_bands(order: int, exponents) -> np.ndarray:
     place of phong_bands' Phong lobe of the same width: at v = n the light from w is weighted by
     D(h) (the cosines cancel: f cos = D G F / (4 n . v)), h at half w's angle from the mirror
     direction, cut at the tangent plane; alpha^2 = 2 / (4 e' + 2), e' the Phong exponent about
-    the mirror direction (e = 4 e' about n). Normalised (lambda_0 = 1); quadrature in the half
-    angle, where the narrowest lobe (e' = 256, alpha 0.044) is still ~50 nodes wide."""
-    x, w = np.polynomial.legendre.leggauss(2048)
-    th, w = (x + 1) * np.pi / 8, w * np.pi / 8                  # half angle in [0, pi / 4]: mu = cos 2 th >= 0
+    the mirror direction (e = 4 e' about n). Normalised (lambda_0 = 1); the midpoint rule in the
+    half angle, where the narrowest lobe (e' = 256, alpha 0.044) is still ~230 nodes wide."""
+    nodes = 8192
+    th = (np.arange(nodes) + 0.5) * (np.pi / 4) / nodes          # half angle in [0, pi / 4]: mu = cos 2 th >= 0
+    w = np.full(nodes, (np.pi / 4) / nodes)
     mu = np.cos(2 * th)
     P = [np.ones_like(mu), mu]
     for l in range(2, order + 1):
