@@ -82,6 +82,9 @@ def add_fit_options(p, positive_int, finite_float, iterations):
                         f"(about 1.5x an iteration; README: against --supersample) (default {d.pixel_area})")
     p.add_argument("--env-glossy", choices=("prefiltered", "sampled", "quadrature"), default=d.env.glossy,
                    help=f"how the shader integrates the environment's glossy reflection (default {d.env.glossy}; README)")
+    p.add_argument("--env-glossy-kernel", choices=("phong", "ggx"), default=d.env.glossy_kernel,
+                   help="prefiltered: the lobe the sky's stack is convolved with; ggx for a GGX material under a "
+                        f"room with windows (default {d.env.glossy_kernel}; README)")
     p.add_argument("--env-samples", type=positive_int, default=d.env.glossy_samples,
                    help=f"sampled / quadrature: directions per sample (default {d.env.glossy_samples})")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -131,7 +134,8 @@ def config_from_args(args, height_shape, normal_model, scheme, material_known=Tr
                      env_blur=parse_blur(args.env_blur),
                      polish_iterations=(args.polish if args.polish is not None else
                                         (3 * args.iterations // 5 if unknown and args.optimizer == "adam" else 0)),
-                     env=replace(FitConfig().env, glossy=args.env_glossy, glossy_samples=args.env_samples)).validate()
+                     env=replace(FitConfig().env, glossy=args.env_glossy, glossy_samples=args.env_samples,
+                                 glossy_kernel=args.env_glossy_kernel)).validate()
 
 
 def run_fit(targets, cfg, out, resume, progress=True):
@@ -306,6 +310,9 @@ def add_commands(sub, add_device_options, positive_int, finite_float):
                                                   "Mitsuba's sunsky, baked at run time)")
     d.add_argument("--views", type=positive_int, default=None, help="turntable azimuths per camera ring (default 4)")
     d.add_argument("--lights", type=positive_int, default=None, help="lights of the rig per view (default 3)")
+    d.add_argument("--spp", type=positive_int, default=None,
+                   help="the photographs' samples per pixel, per pass (default 64; more for a probe whose lamps and "
+                        "windows the path tracer samples noisily, such as hall.exr)")
     d.add_argument("--quick", action="store_true", help="a small configuration: a look in under 30 s")
     d.add_argument("--force", action="store_true", help="write into an existing output folder")
     d.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -25,7 +25,7 @@ import numpy as np
 
 
 def parse_variant(text):
-    """'name' or 'key=value,key=value' (FitConfig fields; 'spp', 'seed', 'lights', 'rings' go to the photographs)."""
+    """'name' or 'key=value,key=value' (FitConfig fields; 'spp', 'seed', 'lights', 'rings', 'sampler' go to the photographs)."""
     if text == "base":
         return {}
     out, items, depth, start = {}, [], 0, 0
@@ -43,20 +43,22 @@ def parse_variant(text):
     return out
 
 
-def demo_problem(seed, spp, cache, envmap=None, lights=None, rings=None):
+def demo_problem(seed, spp, cache, envmap=None, lights=None, rings=None, sampler=None):
     from bumpfit._base.backend import array_namespace
     from bumpfit._study.demo import DemoConfig, demo_plan, photographs
     T = array_namespace()
-    cfg = replace(DemoConfig(), spp=spp, lights=lights or DemoConfig.lights, rings=tuple(rings or DemoConfig.rings))
+    cfg = replace(DemoConfig(), spp=spp, lights=lights or DemoConfig.lights, rings=tuple(rings or DemoConfig.rings),
+                  sampler=sampler or DemoConfig.sampler)
     env, emitter, _, scene, shots = demo_plan(cfg, seed, envmap, T)
     # the cache's name carries the whole plan: a changed default must not reuse other photographs
     plan = f"{cfg.views}v{cfg.lights}l-rings{'_'.join(f'{r:g}' for r in cfg.rings)}"
-    name = f"seed{seed}-spp{spp}-{Path(envmap).stem if envmap else 'sunsky'}-{plan}.npz"
+    sampled = "" if cfg.sampler == "independent" else f"-{cfg.sampler}"
+    name = f"seed{seed}-spp{spp}{sampled}-{Path(envmap).stem if envmap else 'sunsky'}-{plan}.npz"
     path = Path(cache) / name
     if path.exists():
         targets = list(np.load(path)["targets"])
     else:
-        targets = photographs(scene, shots, cfg.spp, seed, True, "photographs", emitter)
+        targets = photographs(scene, shots, cfg.spp, seed, True, "photographs", emitter, cfg.sampler)
         path.parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(path, targets=np.stack(targets))
     return cfg, env, scene, shots, targets, T
@@ -93,7 +95,8 @@ def run_variant(name, overrides, cache, lowpass, seed0, spp0, envmap, bootstrap_
     from bumpfit._fit.metrics import height_error_by_scale
     from bumpfit._study.demo import fit_photographs
     seed, spp, lights = overrides.pop("seed", seed0), overrides.pop("spp", spp0), overrides.pop("lights", None)
-    cfg, env, scene, shots, targets, T = demo_problem(seed, spp, cache, envmap, lights, overrides.pop("rings", None))
+    cfg, env, scene, shots, targets, T = demo_problem(seed, spp, cache, envmap, lights, overrides.pop("rings", None),
+                                                      overrides.pop("sampler", None))
     fcfg = fit_config(cfg, **overrides)
     truth = scene.height.numpy() * cfg.amplitude
     t0 = time.perf_counter()

@@ -70,8 +70,11 @@ def test_fit_scene_override(targets, tmp_path):
 
 def test_demo_with_an_envmap_file(tmp_path):
     out = tmp_path / "demo"
-    assert main(["demo", "--quick", "--out", str(out), "--no-progress", "--envmap", "scenes/default_env.exr"]) == 0
+    assert main(["demo", "--quick", "--out", str(out), "--no-progress", "--envmap", "scenes/default_env.exr",
+                 "--spp", "16"]) == 0
     assert (out / "report.png").is_file()
+    renderer = json.loads((out / "metrics.json").read_text())["targets_renderer"]
+    assert renderer["spp"] == 16 and renderer["sampler"] == "multijitter"
 
 
 def test_demo_quick(tmp_path, capsys):

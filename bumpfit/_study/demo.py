@@ -36,11 +36,12 @@ class DemoConfig:
     rings: tuple = (-25.0, 10.0, 45.0)  # camera elevations of the turntable plan (README: why these)
     views: int = 4                      # azimuths per ring
     lights: int = 3                     # lights of the rig per view
-    spp: int = 256                      # Mitsuba samples per pixel, per pass (README: what 128 and 1024 give)
+    spp: int = 64                       # Mitsuba samples per pixel, per pass (README: what 132 and 256 give)
+    sampler: str = "multijitter"        # stratified: at 64 spp less noise than "independent" at 256 (README)
     sun_elevation: float = 40.0
     sun_azimuth: float = 60.0
     env_scale: float = 0.3              # the room's radiance against sunsky's outdoor level (README)
-    iterations: int = 260
+    iterations: int = 260               # 200 left seed 0's low-pass error unsettled (0.038 against 0.027, README)
     lr: float = 0.03                    # Adam's first step, decaying to a tenth
     supersample: int = 2                # the fit's sub-samples per pixel side: the photographs average their pixels
     material_warmup: int = 60
@@ -100,12 +101,12 @@ def _in_view(scene, shot):
     return shot_scene
 
 
-def photographs(scene, shots, spp, seed, progress, desc, emitter=None):
+def photographs(scene, shots, spp, seed, progress, desc, emitter=None, sampler="independent"):
     """Mitsuba renders of the true orange, one per shot, each with its own noise."""
     from tqdm.auto import tqdm
     from .._render.backends import render_scene
     return [render_scene(_in_view(scene, shot), backend="mitsuba", normal_model="tangent", scheme="bilinear",
-                         spp=spp, seed=seed * 100003 + k, environment_emitter=emitter)
+                         spp=spp, seed=seed * 100003 + k, environment_emitter=emitter, sampler=sampler)
             for k, shot in enumerate(tqdm(shots, desc=desc, unit="img", disable=not progress))]
 
 
@@ -222,6 +223,8 @@ def run_demo(args):
         cfg = replace(cfg, views=args.views)
     if args.lights is not None:
         cfg = replace(cfg, lights=args.lights)
+    if getattr(args, "spp", None) is not None:
+        cfg = replace(cfg, spp=args.spp)
     out = prepare_out_dir(args.out, args.force, resume=False)
     t0 = time.perf_counter()
     init(args.device, args.threads)
@@ -239,7 +242,7 @@ def run_demo(args):
           f"{cfg.image}x{cfg.image} at {cfg.spp} spp; room: {env_what} -> {out}/")
 
     t_render = time.perf_counter()
-    targets = photographs(scene, shots, cfg.spp, args.seed, progress, "photographs", emitter)
+    targets = photographs(scene, shots, cfg.spp, args.seed, progress, "photographs", emitter, cfg.sampler)
     render_seconds = time.perf_counter() - t_render
     truth = scene.height.numpy() * cfg.amplitude
     t_fit = time.perf_counter()
@@ -252,7 +255,7 @@ def run_demo(args):
     # the animation: photographs, the recovered orange, the baked texture
     t_fig = time.perf_counter()
     frames = gif_shots(scene, cfg)
-    photos = photographs(scene, frames, cfg.gif_spp, args.seed + 1, progress, "animation", emitter)
+    photos = photographs(scene, frames, cfg.gif_spp, args.seed + 1, progress, "animation", emitter, cfg.sampler)
     recovered = replace(start, height=HeightField(result.height / cfg.amplitude, scale=cfg.amplitude, T=T),
                         material=fitted_material(start.material, result.material),
                         environment=env.with_frame(scale=result.material.get("env_scale", 1.0)))
@@ -271,6 +274,7 @@ def run_demo(args):
         seed=args.seed, targets_renderer={
             "renderer": f"Mitsuba {mi.__version__}",
             "integrators": "path (environment pass, max_depth 2) + direct (light pass)", "spp": cfg.spp,
+            "sampler": cfg.sampler,
             "bsdf": "roughplastic (GGX) over Mitsuba's built-in bumpmap", "environment": env_what},
         true_material=true_material, recovered_material=recovered_material,
         known=["sphere geometry", "cameras", "light positions and intensities (up to the unknown reflectances)",
