@@ -313,6 +313,9 @@ def add_commands(sub, add_device_options, positive_int, finite_float):
     d.add_argument("--spp", type=positive_int, default=None,
                    help="the photographs' samples per pixel, per pass (default 64; more for a probe whose lamps and "
                         "windows the path tracer samples noisily, such as hall.exr)")
+    d.add_argument("--shared-weight", type=finite_float, default=None, metavar="W",
+                   help="weight of the residual a view's images share, the room's light (default 0.03; 0 fits what "
+                        "the rig light changes alone, and leaves the room's brightness unfitted; README)")
     d.add_argument("--quick", action="store_true", help="a small configuration: a look in under 30 s")
     d.add_argument("--force", action="store_true", help="write into an existing output folder")
     d.add_argument("--no-progress", action="store_true", help="no progress bar")

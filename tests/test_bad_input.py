@@ -163,6 +163,12 @@ def test_bad_huber_knee(delta, good_targets, tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+def test_demo_with_a_shared_weight_out_of_range(tmp_path, capsys):
+    assert main(["demo", "--quick", "--out", str(tmp_path / "d"), "--shared-weight", "-0.5"]) == 2
+    assert "shared-weight" in one_line_error(capsys)
+    assert not (tmp_path / "d").exists()
+
+
 def test_demo_with_a_missing_envmap(tmp_path, capsys):
     assert main(["demo", "--quick", "--out", str(tmp_path / "d"), "--envmap", str(tmp_path / "none.exr")]) == 2
     assert "no such image" in one_line_error(capsys)

@@ -75,6 +75,8 @@ class FitConfig:
             raise BumpfitError(f"unknown loss {self.loss!r}; choose from {', '.join(LOSSES)}")
         if self.backend not in ("shader", "mitsuba"):
             raise BumpfitError(f"unknown backend {self.backend!r}; choose shader or mitsuba")
+        if not 0.0 <= self.shared_weight <= 1.0:
+            raise BumpfitError(f"--shared-weight must be between 0 and 1, got {self.shared_weight}")
         if self.iterations < len(self.schedule):
             raise BumpfitError(f"need at least one iteration per stage ({len(self.schedule)} stages)")
         if self.fit_albedo not in ("none", "constant", "texel"):

@@ -47,6 +47,7 @@ class DemoConfig:
     material_warmup: int = 60
     polish: int = 0                     # final L-BFGS iterations on the height (none: see huber_delta)
     huber_delta: float = 0.005          # the robust loss's knee, relative to the photographs' mean radiance (README)
+    shared_weight: float = 0.03         # the residual a view's images share (the room's): 0 fits the rig light alone (README)
     levels: int = 7
     gif_size: int = 384
     gif_frames: int = 8
@@ -121,6 +122,7 @@ def demo_fit_config(cfg: DemoConfig, **overrides):
                              levels=cfg.levels, fit_albedo="constant", fit_specular=True, lobe="ggx", fit_ior=True,
                              fit_env_scale=True, fit_falloff=True, material_warmup=cfg.material_warmup,
                              polish_iterations=cfg.polish, loss="huber", huber_delta=cfg.huber_delta,
+                             shared_weight=cfg.shared_weight,
                              lr_decay=True,       # at a fixed step Adam's last 100 steps oscillated (loss x2)
                              checkpoint_every=0,
                              # the room's model the demo's numbers were measured with (README): 6 bands
@@ -225,6 +227,9 @@ def run_demo(args):
         cfg = replace(cfg, lights=args.lights)
     if getattr(args, "spp", None) is not None:
         cfg = replace(cfg, spp=args.spp)
+    if getattr(args, "shared_weight", None) is not None:
+        cfg = replace(cfg, shared_weight=args.shared_weight)
+    demo_fit_config(cfg).validate()             # a bad setting fails before any photograph is taken
     out = prepare_out_dir(args.out, args.force, resume=False)
     t0 = time.perf_counter()
     init(args.device, args.threads)
@@ -281,7 +286,7 @@ def run_demo(args):
                "the room's map (not its brightness)"],
         recovered=["height map", "albedo (constant RGB)", "GGX lobe (ks, alpha)", "coat index (its Fresnel)",
                    "diffuse falloff t(n.l) t(n.v)", "environment brightness"],
-        images=len(shots), plan=f"{len(cfg.rings)} rings {list(cfg.rings)} x {cfg.views} views x {cfg.lights} lights",
+        shared_weight=cfg.shared_weight, images=len(shots), plan=f"{len(cfg.rings)} rings {list(cfg.rings)} x {cfg.views} views x {cfg.lights} lights",
         render_seconds=render_seconds, fit_seconds=fit_seconds)
     caption = (f"photographs: Mitsuba roughplastic alpha {cfg.alpha:g}, coat {cfg.coat_ior:g}, albedo "
                f"{tuple(round(a, 2) for a in cfg.albedo)}; recovered: GGX alpha "
