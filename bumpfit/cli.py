@@ -155,7 +155,8 @@ def _renderer(args, scene):
     if args.backend == "shader":
         return {"backend": "shader", "supersample": max(1, math.ceil(math.sqrt(args.spp)))}
     bsdf = scene.target_bsdf.type if scene.target_bsdf is not None else "bumpfit plugin"
-    return {"backend": "mitsuba", "spp": args.spp, "sampler": args.sampler, "bsdf": bsdf,
+    from ._render.mitsuba_plugin import sample_count
+    return {"backend": "mitsuba", "spp": sample_count(args.sampler, args.spp), "sampler": args.sampler, "bsdf": bsdf,
             "integrator": ("path (environment pass, max_depth 2) + direct (light pass)" if scene.environment is not None
                            else "direct")}
 

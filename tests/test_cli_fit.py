@@ -71,10 +71,11 @@ def test_fit_scene_override(targets, tmp_path):
 def test_demo_with_an_envmap_file(tmp_path):
     out = tmp_path / "demo"
     assert main(["demo", "--quick", "--out", str(out), "--no-progress", "--envmap", "scenes/default_env.exr",
-                 "--spp", "16", "--shared-weight", "0"]) == 0
+                 "--spp", "32", "--shared-weight", "0"]) == 0
     assert (out / "report.png").is_file()
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["targets_renderer"]["spp"] == 16 and metrics["targets_renderer"]["sampler"] == "multijitter"
+    # the count Mitsuba's multijitter took: 32 rounds up to its 5 x 7 grid
+    assert metrics["targets_renderer"]["spp"] == 35 and metrics["targets_renderer"]["sampler"] == "multijitter"
     assert metrics["shared_weight"] == 0.0
 
 

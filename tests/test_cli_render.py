@@ -102,3 +102,15 @@ def test_mitsuba_stratified_sampler_renders_with_less_noise(tmp_path):
         assert np.all(np.isfinite(imgs[0]))
         spread[sampler] = np.abs(imgs[0] - imgs[1]).mean() / imgs[0].mean()
     assert spread["multijitter"] < 0.7 * spread["independent"]
+
+
+def test_stratified_sample_counts_are_mitsubas_own(tmp_path, capfd):
+    """A stratified sampler rounds spp up to its grid; the manifest records the count it took,
+    and Mitsuba's warning about it does not reach the user."""
+    import json
+    out = tmp_path / "t"
+    assert main(["render", "scenes/orange.xml", "--out", str(out), "--lights", "1", "--backend", "mitsuba", "--res", "24",
+                 "24", "--spp", "128", "--sampler", "multijitter", "--no-progress"]) == 0
+    assert json.loads((out / "manifest.json").read_text())["renderer"]["spp"] == 132      # 11 x 12
+    captured = capfd.readouterr()
+    assert "rounded" not in captured.out + captured.err

@@ -30,7 +30,8 @@ def render_scene(scene, backend="shader", normal_model="tangent", scheme="biline
     about 1 / sqrt(spp / emitters) on every light's share; ``"joint"`` keeps that.
     ``environment_emitter``: Mitsuba, a function of the scene's environment (turned to this
     image) giving the emitter that lights the environment pass in its place (sunsky_emitter:
-    the emitter a map was baked from)."""
+    the emitter a map was baked from). ``sampler``: Mitsuba's; a stratified one rounds ``spp``
+    up to its grid (mitsuba_plugin.sample_count)."""
     import numpy as np
     if backend == "shader" and getattr(scene, "target_bsdf", None) is not None:
         raise BumpfitError(f"Mitsuba's {scene.target_bsdf.type} is not a material the shader models; "
@@ -43,7 +44,8 @@ def render_scene(scene, backend="shader", normal_model="tangent", scheme="biline
         return sum(to_numpy(i, scene.camera) for i in imgs).astype(np.float32)
     if backend == "mitsuba":
         import mitsuba as mi
-        from .mitsuba_plugin import scene_dict
+        from .mitsuba_plugin import sample_count, scene_dict
+        spp = sample_count(sampler, spp)          # a stratified sampler's own count, without its warning
         if normalization not in (None, "exact"):
             raise BumpfitError("normalization cube maps are a shader feature; use --backend shader")
         from dataclasses import replace

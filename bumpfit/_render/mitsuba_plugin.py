@@ -197,6 +197,25 @@ def _mitsuba_material(spec, albedo, height):
             "use_shadowing_function": False, "flip_invalid_normals": False}
 
 
+def sample_count(sampler: str, spp: int) -> int:
+    """The samples per pixel Mitsuba's ``sampler`` takes for ``spp``: stratified samplers round
+    up to their grids (multijitter 32 -> 35, 128 -> 132; ldsampler to powers of 4; orthogonal to
+    squares of primes). Asked of Mitsuba itself, its warning held back: callers render with the
+    returned count and report it."""
+    import mitsuba as mi
+    from .._scene.scene import MITSUBA_SAMPLERS
+    if sampler not in MITSUBA_SAMPLERS:
+        raise BumpfitError(f"unknown Mitsuba sampler {sampler!r}; choose from {', '.join(MITSUBA_SAMPLERS)}")
+    if sampler == "independent":
+        return int(spp)
+    level = mi.log_level()
+    mi.set_log_level(mi.LogLevel.Error)
+    try:
+        return int(mi.load_dict({"type": sampler, "sample_count": int(spp)}).sample_count())
+    finally:
+        mi.set_log_level(level)
+
+
 def scene_dict(scene, normal_model="tangent", scheme="bilinear", integrator="direct", max_depth=3,
                sampler="independent") -> dict:
     """A Mitsuba scene dict for ``scene`` (perspective camera, box pixel filter)."""

@@ -241,10 +241,12 @@ def run_demo(args):
     from .._base.files import write_exr, write_json
     T = array_namespace()
     progress = not args.no_progress
+    from .._render.mitsuba_plugin import sample_count
+    cfg = replace(cfg, spp=sample_count(cfg.sampler, cfg.spp))      # what Mitsuba takes (multijitter: 128 -> 132)
     env, emitter, env_what, scene, shots = demo_plan(cfg, args.seed, args.envmap, T)
     print(f"bumpfit demo: an orange (seed {args.seed}) photographed by Mitsuba on a turntable, "
           f"{len(cfg.rings)} rings x {cfg.views} views x {cfg.lights} lights = {len(shots)} images of "
-          f"{cfg.image}x{cfg.image} at {cfg.spp} spp; room: {env_what} -> {out}/")
+          f"{cfg.image}x{cfg.image} at {cfg.spp} spp ({cfg.sampler}); room: {env_what} -> {out}/")
 
     t_render = time.perf_counter()
     targets = photographs(scene, shots, cfg.spp, args.seed, progress, "photographs", emitter, cfg.sampler)
