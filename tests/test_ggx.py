@@ -171,25 +171,33 @@ def test_ggx_bands_are_the_lobes_convolution():
     assert np.all(np.diff(lam) < 0)                              # a blur: every band damped, the finer the more
 
 
+def _coat_against_roughplastic(T, env, ior, res, spp, alpha=0.15):
+    """A smooth sphere under ``env``: the shader's scene with a GGX coat alone (black base,
+    ks 1), Mitsuba's roughplastic render of it (multijitter), and each pixel's n . v."""
+    from bumpfit._render.backends import render_scene
+    from bumpfit._scene.scene import MitsubaMaterial
+    cam = Camera(width=res, height=res)
+    theirs = render_scene(Scene(surface=Sphere(), height=None, camera=cam, environment=env, material=Material(albedo=(0.0,) * 3),
+                                target_bsdf=MitsubaMaterial("roughplastic", alpha=alpha, int_ior=ior)),
+                          backend="mitsuba", spp=spp, sampler="multijitter")[..., 0].astype(np.float64)
+    scene = Scene(surface=Sphere(), height=None, camera=cam, environment=env,
+                  material=Material(albedo=(0.0,) * 3, ks=1.0, shininess=2.0 / alpha ** 2 - 2.0, ior=ior, lobe="ggx"))
+    hits = trace(scene, T, 1)
+    nv = np.sum(np.stack([np.array(c) for c in hits.sp.n], -1) * -np.stack([np.array(c) for c in hits.d], -1), -1)
+    return scene, theirs, nv
+
+
 @pytest.mark.parametrize("ior", [1.49, 2.2])
 def test_ggx_under_a_constant_sky_matches_roughplastic(T, ior):
     """Mitsuba's roughplastic (black base, path tracer) under a uniform sky against the shader's
     GGX lobe: the directional albedo at every view, by rings of n . v (a Schlick-Fresnel table
     was 11-19% dark at n . v = 0.3-0.85)."""
-    from bumpfit._render.backends import render_scene
     from bumpfit._scene.environment import LatLongEnvironment
-    from bumpfit._scene.scene import MitsubaMaterial
-    alpha, res = 0.15, 48
+    res = 48
     env = LatLongEnvironment(np.ones((33, 64, 3), np.float32), T=T)
-    cam = Camera(width=res, height=res)
-    theirs = render_scene(Scene(surface=Sphere(), height=None, camera=cam, environment=env, material=Material(albedo=(0.0,) * 3),
-                                target_bsdf=MitsubaMaterial("roughplastic", alpha=alpha, int_ior=ior)),
-                          backend="mitsuba", spp=256, sampler="multijitter")[..., 0].astype(np.float64)
-    scene = Scene(surface=Sphere(), height=None, camera=cam, environment=env,
-                  material=Material(albedo=(0.0,) * 3, ks=1.0, shininess=2.0 / alpha ** 2 - 2.0, ior=ior, lobe="ggx"))
-    ours = to_numpy(render(scene, supersample=4, T=T)[0], cam)[..., 0].astype(np.float64)
+    scene, theirs, nv = _coat_against_roughplastic(T, env, ior, res, spp=256)
+    ours = to_numpy(render(scene, supersample=4, T=T)[0], scene.camera)[..., 0].astype(np.float64)
     hits = trace(scene, T, 1)
-    nv = np.sum(np.stack([np.array(c) for c in hits.sp.n], -1) * -np.stack([np.array(c) for c in hits.d], -1), -1)
     inner = np.array(hits.hit, bool).reshape(res, res)
     inner &= np.roll(inner, 1, 0) & np.roll(inner, -1, 0) & np.roll(inner, 1, 1) & np.roll(inner, -1, 1)
     nv = nv.reshape(res, res)
@@ -214,20 +222,13 @@ def test_ggx_prefiltered_sky_follows_roughplastic_under_a_window(T):
     a GGX-shaped one (glossy_kernel="ggx"). The GGX lobe's long tails carry the window's light
     far from its mirror image; the Phong stack misses it. Measured over the pixels seen within
     45 deg of their normal, where the stack's isotropic read is valid."""
-    from bumpfit._render.backends import render_scene
     from bumpfit._render.env_lighting import EnvLightingOptions
     from bumpfit._scene.environment import LatLongEnvironment
-    from bumpfit._scene.scene import MitsubaMaterial
-    alpha, ior, res = 0.15, 1.49, 32
+    res = 32
     env = LatLongEnvironment(_window_sky(), T=T)
-    cam = Camera(width=res, height=res)
-    theirs = render_scene(Scene(surface=Sphere(), height=None, camera=cam, environment=env, material=Material(albedo=(0.0,) * 3),
-                                target_bsdf=MitsubaMaterial("roughplastic", alpha=alpha, int_ior=ior)),
-                          backend="mitsuba", spp=1024, sampler="multijitter")[..., 0].astype(np.float64)
-    scene = Scene(surface=Sphere(), height=None, camera=cam, environment=env,
-                  material=Material(albedo=(0.0,) * 3, ks=1.0, shininess=2.0 / alpha ** 2 - 2.0, ior=ior, lobe="ggx"))
+    scene, theirs, nv = _coat_against_roughplastic(T, env, 1.49, res, spp=1024)
     hits = trace(scene, T, 1)
-    nv = np.sum(np.stack([np.array(c) for c in hits.sp.n], -1) * -np.stack([np.array(c) for c in hits.d], -1), -1)
+    cam = scene.camera
     front = (np.array(hits.hit, bool) & (nv > 0.7)).reshape(res, res)
 
     def error(kernel):

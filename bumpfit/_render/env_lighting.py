@@ -678,16 +678,26 @@ def _lobe_sample(j, sub, S, M, shift1, shift2, e, n, t, b, n_geo, v):
     points j S + sub; ``shift1``/``shift2`` move the lattice) drawn from the normalised lobe of
     width e about n (frame t, b): the reflected direction w and its weight (n . w)(v . h), zero
     where w or h fall below the perturbed or the base surface."""
-    u1 = _frac((j + (sub + 0.5) / S) / M + shift1)
-    u2 = _frac((j * S + sub) * _GOLDEN + shift2)
+    u1, u2 = _lattice(j, sub, S, M, shift1, shift2)
     cos_h = dr.power(dr.fmax(u1, 1e-7), 1.0 / (e + 1.0))
+    w, vh, nw = _reflect_about(cos_h, u2, n, t, b, v)
+    return w, dr.select((vh > 0) & (nw > 0) & (dr.dot(n_geo, w) > 0), nw * vh, 0.0)
+
+
+def _lattice(j, sub, S, M, shift1, shift2):
+    """The rank-1 lattice point (u1, u2) of draw j of sub-sample ``sub`` (S a pixel, M draws)."""
+    return _frac((j + (sub + 0.5) / S) / M + shift1), _frac((j * S + sub) * _GOLDEN + shift2)
+
+
+def _reflect_about(cos_h, u2, n, t, b, v):
+    """The half vector at cos_h from n (azimuth 2 pi u2 in the frame t, b) and v reflected
+    about it: (w, v . h, n . w)."""
     sin_h = dr.safe_sqrt(1.0 - cos_h * cos_h)
     sp, cp = dr.sincos(2.0 * math.pi * u2)
     h = (sin_h * cp) * t + (sin_h * sp) * b + cos_h * n
     vh = dr.dot(v, h)
     w = 2.0 * vh * h - v
-    nw = dr.dot(n, w)
-    return w, dr.select((vh > 0) & (nw > 0) & (dr.dot(n_geo, w) > 0), nw * vh, 0.0)
+    return w, vh, dr.dot(n, w)
 
 
 def _ggx_sample(j, sub, S, M, shift1, shift2, e, n, t, b, n_geo, v):
@@ -695,15 +705,9 @@ def _ggx_sample(j, sub, S, M, shift1, shift2, e, n, t, b, n_geo, v):
     h from D(h) (n . h), whose estimator of int f cos dw is F G (v . h) / ((n . v)(n . h)); the
     factors common to a point's draws (F, G1(v) / n . v) cancel in the weights' ratio."""
     a2 = 2.0 / (e + 2.0)
-    u1 = _frac((j + (sub + 0.5) / S) / M + shift1)
-    u2 = _frac((j * S + sub) * _GOLDEN + shift2)
+    u1, u2 = _lattice(j, sub, S, M, shift1, shift2)
     cos_h = dr.sqrt((1.0 - u1) / dr.maximum(1.0 + (a2 - 1.0) * u1, 1e-12))
-    sin_h = dr.safe_sqrt(1.0 - cos_h * cos_h)
-    sp, cp = dr.sincos(2.0 * math.pi * u2)
-    h = (sin_h * cp) * t + (sin_h * sp) * b + cos_h * n
-    vh = dr.dot(v, h)
-    w = 2.0 * vh * h - v
-    nw = dr.dot(n, w)
+    w, vh, nw = _reflect_about(cos_h, u2, n, t, b, v)
     g1 = smith_g1_over_cos(dr.fmax(nw, 0.0), a2) * dr.fmax(nw, 0.0)
     ok = (vh > 0) & (nw > 0) & (dr.dot(n_geo, w) > 0)
     return w, dr.select(ok, g1 * vh / dr.maximum(cos_h, 1e-6), 0.0)
