@@ -311,8 +311,9 @@ def add_commands(sub, add_device_options, positive_int, finite_float):
     d.add_argument("--views", type=positive_int, default=None, help="turntable azimuths per camera ring (default 4)")
     d.add_argument("--lights", type=positive_int, default=None, help="lights of the rig per view (default 3)")
     d.add_argument("--spp", type=positive_int, default=None,
-                   help="the photographs' samples per pixel, per pass (default 64; more for a probe whose lamps and "
-                        "windows the path tracer samples noisily, such as hall.exr)")
+                   help="the photographs' samples per pixel, per pass (default: the fewest of 64, 256, 1024 at which "
+                        "the room's noise, measured on one shot, is under 5.5%% of the mean pixel: 64 under the "
+                        "sunsky, 1024 under hall.exr)")
     d.add_argument("--shared-weight", type=finite_float, default=None, metavar="W",
                    help="weight of the residual a view's images share, the room's light (default 0.03; 0 fits what "
                         "the rig light changes alone, and leaves the room's brightness unfitted; README)")

@@ -139,8 +139,8 @@ def main():
     ap.add_argument("--out", default=None, help="append each row to this JSON-lines file")
     args = ap.parse_args()
     if args.spp is None:
-        from bumpfit._study.demo import DemoConfig
-        args.spp = DemoConfig.spp
+        from bumpfit._study.demo import SPP_CHOICES
+        args.spp = SPP_CHOICES[0]          # the demo's choice under the sky (it measures the room's noise; this does not)
     from bumpfit._base.backend import init
     init("cpu", None)
     parts = None

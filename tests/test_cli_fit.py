@@ -96,3 +96,20 @@ def test_demo_quick(tmp_path, capsys):
     assert gif.shape[0] >= 384 and gif.shape[1] >= 3 * 384      # three 384^2 panels
     text = capsys.readouterr().out
     assert "wrote to" in text and "report.png" in text
+
+
+def test_demo_picks_the_photographs_samples_from_the_rooms_noise(T, monkeypatch):
+    """With no --spp the demo measures the room's noise on one shot and takes the fewest samples
+    whose noise, falling as 1 / sqrt(spp), is under its target; the measurement itself is a
+    relative noise that falls with the samples."""
+    from dataclasses import replace
+    from bumpfit._study import demo
+    cfg = replace(demo.DemoConfig.quick(), spp=None)
+    env, emitter, _, scene, shots = demo.demo_plan(cfg, 0, None, T)
+    n16, n64 = (demo.room_noise(scene, shots[0], emitter, spp, cfg.sampler, T) for spp in (16, 64))
+    assert 0 < n64 < n16 < 1
+    for measured, expected in ((0.04, 64), (0.06, 256), (0.1, 256), (0.15, 1024), (0.5, 1024)):
+        monkeypatch.setattr(demo, "room_noise", lambda *a, m=measured: m)
+        spp, noise, why = demo.choose_spp(replace(cfg, noise_target=0.055), scene, shots, emitter, T)
+        assert (spp, noise) == (expected, measured) and "noise" in why
+        assert ("above" in why) == (measured == 0.5)        # 0.5 / sqrt(16) is still over the target

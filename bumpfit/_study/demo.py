@@ -17,6 +17,7 @@ What a user with a real orange would do, simulated end to end without an inverse
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, replace
 
@@ -36,7 +37,8 @@ class DemoConfig:
     rings: tuple = (-25.0, 10.0, 45.0)  # camera elevations of the turntable plan (README: why these)
     views: int = 4                      # azimuths per ring
     lights: int = 3                     # lights of the rig per view
-    spp: int = 64                       # Mitsuba samples per pixel, per pass (README: what 132 and 256 give)
+    spp: int | None = None              # Mitsuba samples per pixel, per pass; None: the fewest of SPP_CHOICES
+    noise_target: float = 0.055         # ... whose room noise is below this share of the mean pixel (README)
     sampler: str = "multijitter"        # stratified: at 64 spp less noise than "independent" at 256 (README)
     sun_elevation: float = 40.0
     sun_azimuth: float = 60.0
@@ -100,6 +102,35 @@ def _in_view(scene, shot):
     if env is not None:
         shot_scene = replace(shot_scene, environment=env.with_frame(to_world=shot.env_rotation @ env.rotation))
     return shot_scene
+
+
+SPP_CHOICES = (64, 256, 1024)            # the photographs' samples per pixel the demo picks from
+
+
+def room_noise(scene, shot, emitter, spp, sampler, T):
+    """The room's share of a photograph's noise: the environment pass (where it all is: the rig
+    light's pass holds ~0.2%) of one shot rendered twice at ``spp``, rms(a - b) / sqrt(2) over
+    the sphere's pixels, over their mean."""
+    from .._render.backends import render_scene
+    from .._render.shader import trace
+    env_only = replace(_in_view(scene, shot), lights=[])
+    a, b = (render_scene(env_only, backend="mitsuba", spp=spp, seed=9000 + k, environment_emitter=emitter,
+                         sampler=sampler).astype(np.float64) for k in range(2))
+    sphere = np.array(trace(env_only, T, 1).hit, bool).reshape(a.shape[:2])
+    return float(np.sqrt(np.mean((a - b)[sphere] ** 2) / 2) / max(float(((a + b) / 2)[sphere].mean()), 1e-12))
+
+
+def choose_spp(cfg, scene, shots, emitter, T):
+    """(spp, the room's noise at SPP_CHOICES[0], why): the fewest samples in SPP_CHOICES whose
+    noise, from one shot measured at the first and falling as 1 / sqrt(spp) (stratified
+    samples fall faster), is under cfg.noise_target; the last choice if none is."""
+    first = SPP_CHOICES[0]
+    noise = room_noise(scene, shots[len(shots) // 2], emitter, first, cfg.sampler, T)
+    for spp in SPP_CHOICES:
+        if noise * math.sqrt(first / spp) <= cfg.noise_target:
+            return spp, noise, f"the room's noise {100 * noise:.1f}% of the mean pixel at {first} spp"
+    return SPP_CHOICES[-1], noise, (f"the room's noise {100 * noise:.1f}% of the mean pixel at {first} spp; "
+                                    f"above {100 * cfg.noise_target:.1f}% even at {SPP_CHOICES[-1]}")
 
 
 def photographs(scene, shots, spp, seed, progress, desc, emitter=None, sampler="independent"):
@@ -242,11 +273,18 @@ def run_demo(args):
     T = array_namespace()
     progress = not args.no_progress
     from .._render.mitsuba_plugin import sample_count
-    cfg = replace(cfg, spp=sample_count(cfg.sampler, cfg.spp))      # what Mitsuba takes (multijitter: 128 -> 132)
     env, emitter, env_what, scene, shots = demo_plan(cfg, args.seed, args.envmap, T)
+    noise = None
+    if cfg.spp is None:             # enough samples that the room's noise is the sky's at 64 (README)
+        spp, noise, why = choose_spp(cfg, scene, shots, emitter, T)
+        cfg = replace(cfg, spp=spp)
+        why = f"{spp} spp ({cfg.sampler}; {why})"
+    else:
+        cfg = replace(cfg, spp=sample_count(cfg.sampler, cfg.spp))      # what Mitsuba takes (multijitter: 128 -> 132)
+        why = f"{cfg.spp} spp ({cfg.sampler})"
     print(f"bumpfit demo: an orange (seed {args.seed}) photographed by Mitsuba on a turntable, "
           f"{len(cfg.rings)} rings x {cfg.views} views x {cfg.lights} lights = {len(shots)} images of "
-          f"{cfg.image}x{cfg.image} at {cfg.spp} spp ({cfg.sampler}); room: {env_what} -> {out}/")
+          f"{cfg.image}x{cfg.image} at {why}; room: {env_what} -> {out}/")
 
     t_render = time.perf_counter()
     targets = photographs(scene, shots, cfg.spp, args.seed, progress, "photographs", emitter, cfg.sampler)
@@ -281,7 +319,7 @@ def run_demo(args):
         seed=args.seed, targets_renderer={
             "renderer": f"Mitsuba {mi.__version__}",
             "integrators": "path (environment pass, max_depth 2) + direct (light pass)", "spp": cfg.spp,
-            "sampler": cfg.sampler,
+            "sampler": cfg.sampler, "room_noise_at_64_spp": noise,
             "bsdf": "roughplastic (GGX) over Mitsuba's built-in bumpmap", "environment": env_what},
         true_material=true_material, recovered_material=recovered_material,
         known=["sphere geometry", "cameras", "light positions and intensities (up to the unknown reflectances)",
