@@ -187,16 +187,21 @@ def sh_reconstruct(coeffs, directions, order, chunk=4096):
     return out
 
 
+def legendre_rows(mu, order: int) -> np.ndarray:
+    """(order + 1, len(mu)): the Legendre polynomials P_0..P_order at mu, by Bonnet's recurrence."""
+    P = [np.ones_like(mu), mu]
+    for l in range(2, order + 1):
+        P.append(((2 * l - 1) * mu * P[-1] - (l - 1) * P[-2]) / l)
+    return np.stack(P[:order + 1])
+
+
 def phong_bands(order: int, exponents) -> np.ndarray:
     """Funk-Hecke factors of normalised Phong lobes (e + 1) / 2pi max(mu, 0)^e, (order + 1,
     len(exponents)): lambda_l = (e + 1) int_0^1 mu^e P_l(mu) d mu (1 for l = 0), by a 256-point
     Gauss-Legendre rule on [0, 1] with P_l from Bonnet's recurrence."""
     x, w = np.polynomial.legendre.leggauss(256)
     mu, w = 0.5 * (x + 1), 0.5 * w
-    P = [np.ones_like(mu), mu]
-    for l in range(2, order + 1):
-        P.append(((2 * l - 1) * mu * P[-1] - (l - 1) * P[-2]) / l)
-    P = np.stack(P[:order + 1])                                             # L+1, n
+    P = legendre_rows(mu, order)                                            # L+1, n
     e = np.asarray(exponents, float)
     return (P * w) @ (mu[:, None] ** e[None]) * (e + 1)[None]
 
@@ -212,10 +217,7 @@ def ggx_bands(order: int, exponents) -> np.ndarray:
     th = (np.arange(nodes) + 0.5) * (np.pi / 4) / nodes          # half angle in [0, pi / 4]: mu = cos 2 th >= 0
     w = np.full(nodes, (np.pi / 4) / nodes)
     mu = np.cos(2 * th)
-    P = [np.ones_like(mu), mu]
-    for l in range(2, order + 1):
-        P.append(((2 * l - 1) * mu * P[-1] - (l - 1) * P[-2]) / l)
-    P = np.stack(P[:order + 1])                                             # L+1, n
+    P = legendre_rows(mu, order)                                            # L+1, n
     a2 = 2.0 / (4.0 * np.asarray(exponents, float) + 2.0)
     t2 = np.tan(th) ** 2
     D = a2[None] / (np.cos(th)[:, None] ** 4 * (a2[None] + t2[:, None]) ** 2)   # n, levels (1 / pi dropped)
@@ -234,10 +236,7 @@ def kernel_band_ratios(kernel, order: int, nodes: int = 512, zero_band: float = 
     A_l = 0 get ``zero_band``."""
     x, w = np.polynomial.legendre.leggauss(nodes)
     mu, w = 0.5 * (x + 1), 0.5 * w
-    P = [np.ones_like(mu), mu]
-    for l in range(2, order + 1):
-        P.append(((2 * l - 1) * mu * P[-1] - (l - 1) * P[-2]) / l)
-    P = np.stack(P[:order + 1])
+    P = legendre_rows(mu, order)
     A = np.array([clamped_cosine_band(l) for l in range(order + 1)])
     B = 2 * np.pi * (P * (w * kernel(mu))).sum(1)
     return np.where(A != 0, B / np.where(A != 0, A, 1.0), zero_band)
@@ -636,10 +635,10 @@ class EnvironmentLighting:
         """E(ior, e, mu) from ggx_albedo_tables, linear in the index between its grid's nodes
         (ior None: 1.5, plastic's; beyond the grid: its ends)."""
         T = self.T
-        ior = 1.5 if ior is None else ior
+        ior = T.Float(1.5 if ior is None else ior)          # a fitted index (a Dr.Jit value) or a number
         x = dr.clip((ior - float(COAT_IORS[0])) / float(COAT_IORS[1] - COAT_IORS[0]), 0.0, len(COAT_IORS) - 1.0)
-        k0 = dr.minimum(T.Int(dr.floor(x)), len(COAT_IORS) - 2) if isinstance(x, dr.ArrayBase) else min(int(x), len(COAT_IORS) - 2)
-        t = x - (T.Float(k0) if isinstance(k0, dr.ArrayBase) else k0)
+        k0 = dr.minimum(T.Int(dr.floor(x)), len(COAT_IORS) - 2)
+        t = x - T.Float(k0)
         log_es, mus, _ = lobe_albedo_table()
         size = len(log_es) * len(mus)
         lo = self._albedo(log_e, mu, self.ggx_table, offset=k0 * size)

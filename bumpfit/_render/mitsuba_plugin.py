@@ -197,15 +197,19 @@ def _mitsuba_material(spec, albedo, height):
             "use_shadowing_function": False, "flip_invalid_normals": False}
 
 
+def _require_sampler(sampler: str) -> None:
+    from .._scene.scene import MITSUBA_SAMPLERS
+    if sampler not in MITSUBA_SAMPLERS:
+        raise BumpfitError(f"unknown Mitsuba sampler {sampler!r}; choose from {', '.join(MITSUBA_SAMPLERS)}")
+
+
 def sample_count(sampler: str, spp: int) -> int:
     """The samples per pixel Mitsuba's ``sampler`` takes for ``spp``: stratified samplers round
     up to their grids (multijitter 32 -> 35, 128 -> 132; ldsampler to powers of 4; orthogonal to
     squares of primes). Asked of Mitsuba itself, its warning held back: callers render with the
     returned count and report it."""
     import mitsuba as mi
-    from .._scene.scene import MITSUBA_SAMPLERS
-    if sampler not in MITSUBA_SAMPLERS:
-        raise BumpfitError(f"unknown Mitsuba sampler {sampler!r}; choose from {', '.join(MITSUBA_SAMPLERS)}")
+    _require_sampler(sampler)
     if sampler == "independent":
         return int(spp)
     level = mi.log_level()
@@ -222,9 +226,7 @@ def scene_dict(scene, normal_model="tangent", scheme="bilinear", integrator="dir
     import mitsuba as mi
     from .._scene.environment import CubeMapEnvironment, LatLongEnvironment
     from .._scene.scene import DirectionalLight, PointLight
-    from .._scene.scene import MITSUBA_SAMPLERS
-    if sampler not in MITSUBA_SAMPLERS:
-        raise BumpfitError(f"unknown Mitsuba sampler {sampler!r}; choose from {', '.join(MITSUBA_SAMPLERS)}")
+    _require_sampler(sampler)
     register()
     cam = scene.camera
     if cam.orthographic:

@@ -256,9 +256,9 @@ def run_demo(args):
         cfg = replace(cfg, views=args.views)
     if args.lights is not None:
         cfg = replace(cfg, lights=args.lights)
-    if getattr(args, "spp", None) is not None:
+    if args.spp is not None:
         cfg = replace(cfg, spp=args.spp)
-    if getattr(args, "shared_weight", None) is not None:
+    if args.shared_weight is not None:
         cfg = replace(cfg, shared_weight=args.shared_weight)
     demo_fit_config(cfg).validate()             # a bad setting fails before any photograph is taken
     out = prepare_out_dir(args.out, args.force, resume=False)
@@ -274,14 +274,12 @@ def run_demo(args):
     progress = not args.no_progress
     from .._render.mitsuba_plugin import sample_count
     env, emitter, env_what, scene, shots = demo_plan(cfg, args.seed, args.envmap, T)
-    noise = None
+    noise, why = None, ""
     if cfg.spp is None:             # enough samples that the room's noise is the sky's at 64 (README)
         spp, noise, why = choose_spp(cfg, scene, shots, emitter, T)
-        cfg = replace(cfg, spp=spp)
-        why = f"{spp} spp ({cfg.sampler}; {why})"
-    else:
-        cfg = replace(cfg, spp=sample_count(cfg.sampler, cfg.spp))      # what Mitsuba takes (multijitter: 128 -> 132)
-        why = f"{cfg.spp} spp ({cfg.sampler})"
+        cfg, why = replace(cfg, spp=spp), f"; {why}"
+    cfg = replace(cfg, spp=sample_count(cfg.sampler, cfg.spp))          # what Mitsuba takes (multijitter: 128 -> 132)
+    why = f"{cfg.spp} spp ({cfg.sampler}{why})"
     print(f"bumpfit demo: an orange (seed {args.seed}) photographed by Mitsuba on a turntable, "
           f"{len(cfg.rings)} rings x {cfg.views} views x {cfg.lights} lights = {len(shots)} images of "
           f"{cfg.image}x{cfg.image} at {why}; room: {env_what} -> {out}/")
