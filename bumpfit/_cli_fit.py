@@ -7,6 +7,15 @@ import numpy as np
 from ._base.errors import BumpfitError
 
 
+# Under an environment the residual a view's images share is mostly the room's model error and
+# its noise, and a path tracer's noise varies ~25x over the sphere (README: the whole peel):
+# measured on Mitsuba's targets (the 48-image turntable 0.116 -> 0.053, one view under the
+# sunsky 0.036 -> 0.035, under hall.exr 0.54 -> 0.45)
+ENV_SHARED_WEIGHT = 0.03
+ENV_LOSS = "huber"
+ENV_REWEIGH_FRACTION = 0.25      # of the last stage's Adam iterations
+
+
 def add_fit_options(p, positive_int, finite_float, iterations):
     from ._fit.config import NOISE_FROM, PIXEL_AREA, FitConfig
     from ._scene.scene import LOBES
@@ -21,14 +30,17 @@ def add_fit_options(p, positive_int, finite_float, iterations):
     p.add_argument("--lr", type=finite_float, default=d.lr, help=f"Adam step in units of the height scale (default {d.lr})")
     p.add_argument("--smoothness", type=finite_float, default=d.smoothness,
                    help=f"weight of the smoothness prior on D (default {d.smoothness})")
-    p.add_argument("--loss", choices=("l2", "l1", "huber"), default=d.loss, help="image loss (default l2)")
+    p.add_argument("--loss", choices=("l2", "l1", "huber"), default=None,
+                   help="image loss (default: huber for targets under an environment whose material they state, "
+                        f"else {d.loss}; README)")
     p.add_argument("--huber-delta", type=finite_float, default=d.huber_delta, metavar="F",
                    help="--loss huber: its knee as a fraction of the targets' mean radiance; larger residuals (a path "
                         f"tracer's fireflies, glints) pull linearly, not quadratically (default {d.huber_delta})")
     p.add_argument("--shared-weight", type=finite_float, default=None, metavar="W",
                    help="weight of the residual a view's images share (the environment's light): 1 fits images as they "
-                        "are, 0 only what the moving light changes (default: 0 for targets under an environment whose "
-                        f"known material has a mirror term, kr > 0; else {d.shared_weight}; README)")
+                        "are, 0 only what the moving light changes (default: under an environment whose material the "
+                        f"targets state 0 if it has a mirror term, kr > 0, else {ENV_SHARED_WEIGHT}; otherwise "
+                        f"{d.shared_weight}; README)")
     p.add_argument("--backend", choices=("shader", "mitsuba"), default=d.backend,
                    help="shader: deterministic, fast (default); mitsuba: for targets with shadows or environment light")
     p.add_argument("--normal-model", choices=("exact", "tangent", "lecture"), default=None,
@@ -45,10 +57,11 @@ def add_fit_options(p, positive_int, finite_float, iterations):
     p.add_argument("--noise-weight", type=float, default=d.noise_weight, metavar="K",
                    help="weigh each residual by 1 / (1 + K Y / Y_mean), Y the target pixel's brightness: noise "
                         "that grows with brightness (shot noise, a path tracer's) (default 0: uniform)")
-    p.add_argument("--reweigh-at", type=int, default=d.reweigh_at, metavar="N",
+    p.add_argument("--reweigh-at", type=int, default=None, metavar="N",
                    help="at Adam iteration N of the last stage, weigh each pixel by its inverse noise variance, "
                         "estimated from how the residuals of a view's images spread about their mean (iteratively "
-                        f"reweighted least squares, for a path tracer's uneven noise; README) (default {d.reweigh_at}: off)")
+                        "reweighted least squares, for a path tracer's uneven noise; README) (default: a quarter of "
+                        "the last stage for targets under an environment whose material they state, else 0: off)")
     p.add_argument("--noise-from", choices=NOISE_FROM, default=d.noise_from,
                    help="--reweigh-at's noise estimate: 'residuals' (how a view's images spread about their mean: a "
                         "path tracer's environment noise) or 'pixel' (the model's own variance over each pixel's "
@@ -117,25 +130,35 @@ def config_from_args(args, height_shape, normal_model, scheme, material_known=Tr
         shared_weight = args.shared_weight
     elif environment and material_known and mirror:
         # the room's light enters every image of a view alike; fitted, a sharp probe's mirror image
-        # traps the height (bumpfit's own targets, kr 0.1 under hall.exr: 1.29 at 0.1, 0.024 at 0).
-        # Without a mirror term the shared part helps (Mitsuba's targets, kr 0: 0.155 -> 0.180 at 0)
+        # traps the height (bumpfit's own targets, kr 0.1 under hall.exr: 1.29 at 0.1, 0.024 at 0)
         shared_weight = 0.0
+    elif environment and material_known:
+        # a little of the shared part: steadier than at 0 (README: the room's share of the residual)
+        shared_weight = ENV_SHARED_WEIGHT
     else:
-        # an unknown material's albedo and the room's scale are read from the shared part too
+        # an unknown material's albedo and the room's scale are read from the shared part too (at
+        # 0.03 one view's normals under the probe at 10x went 2.0 -> 3.1 deg; README)
         shared_weight = FitConfig.shared_weight
-    return FitConfig(optimizer=args.optimizer, iterations=args.iterations, schedule=schedule, lr=args.lr,
-                     smoothness=args.smoothness, loss=args.loss, huber_delta=args.huber_delta, shared_weight=shared_weight, backend=args.backend,
+    # a path tracer's environment noise, uneven over the sphere, with its glints: Huber's loss
+    # and each pixel weighed by its noise (measured where the material is known; README)
+    env_known = environment and material_known
+    loss = args.loss or (ENV_LOSS if env_known else FitConfig.loss)
+    cfg = FitConfig(optimizer=args.optimizer, iterations=args.iterations, schedule=schedule, lr=args.lr,
+                     smoothness=args.smoothness, loss=loss, huber_delta=args.huber_delta, shared_weight=shared_weight, backend=args.backend,
                      normal_model=args.normal_model or normal_model, scheme=args.scheme or scheme,
                      spp=args.spp, supersample=args.supersample, pixel_area=args.pixel_area, min_view_cos=args.min_view_cos, material_warmup=args.material_warmup, lobe=args.lobe or ("ggx" if unknown else FitConfig.lobe), checkpoint_every=args.checkpoint_every, levels=args.levels,
                      fit_albedo=args.fit_albedo if (args.fit_albedo != "none" or not unknown) else "constant",
                      fit_specular=args.fit_specular or unknown, fit_ior=args.fit_ior or unknown,
                      fit_env_scale=args.fit_env_scale or (unknown and environment),
-                     fit_falloff=args.fit_falloff or unknown, noise_weight=args.noise_weight, reweigh_at=args.reweigh_at, noise_from=args.noise_from,
+                     fit_falloff=args.fit_falloff or unknown, noise_weight=args.noise_weight, reweigh_at=args.reweigh_at or 0, noise_from=args.noise_from,
                      env_blur=parse_blur(args.env_blur),
                      polish_iterations=(args.polish if args.polish is not None else
                                         (3 * args.iterations // 5 if unknown and args.optimizer == "adam" else 0)),
                      env=replace(FitConfig().env, glossy=args.env_glossy, glossy_samples=args.env_samples,
-                                 glossy_kernel=args.env_glossy_kernel)).validate()
+                                 glossy_kernel=args.env_glossy_kernel))
+    if args.reweigh_at is None and env_known and cfg.optimizer == "adam" and cfg.backend == "shader":
+        cfg = replace(cfg, reweigh_at=int(ENV_REWEIGH_FRACTION * (cfg.stage_iterations()[-1] - cfg.polish_iterations)))
+    return cfg.validate()
 
 
 def run_fit(targets, cfg, out, resume, progress=True):

@@ -366,23 +366,29 @@ def test_fit_reads_the_sky_through_a_ggx_stack(env_targets, tmp_path):
     assert np.isfinite(json.loads((out / "metrics.json").read_text())["final_loss"])
 
 
-def test_shared_weight_default_follows_what_the_targets_state(env_targets, tmp_path):
-    """`bumpfit fit` leaves the residual a view's images share (the room's) out for targets
-    under an environment whose known material has a mirror term (its image of a sharp probe
-    traps the height), keeps 0.1 of it otherwise (without a mirror it helps; an unknown
-    material's albedo and the room's scale are read from it), and takes an explicit
-    --shared-weight as given."""
-    from bumpfit._cli_fit import config_from_args
+def test_fit_defaults_follow_what_the_targets_state(env_targets, tmp_path):
+    """`bumpfit fit` under an environment: the residual a view's images share (the room's) left
+    out where the stated material has a mirror term (its image of a sharp probe traps the
+    height), else weighed 0.03, with Huber's loss and the pixels weighed by their noise from a
+    quarter of the iterations on. An unknown material, or no environment: the plain defaults.
+    Given options win."""
+    from bumpfit._cli_fit import ENV_SHARED_WEIGHT, config_from_args
     from bumpfit._fit.config import FitConfig
     from bumpfit.cli import build_parser
     out = tmp_path / "fit"
-    assert main(["fit", "--targets", str(env_targets), "--out", str(out), "--iterations", "2", "--no-progress"]) == 0
-    assert json.loads((out / "metrics.json").read_text())["shared_weight"] == FitConfig.shared_weight  # kr 0
-    args = build_parser().parse_args(["fit", "--targets", "t", "--out", "o"])
-    weight = lambda **kw: config_from_args(args, (8, 16), "tangent", "bicubic", **kw).shared_weight
-    assert weight(material_known=True, environment=True, mirror=True) == 0.0
-    assert weight(material_known=True, environment=True, mirror=False) == FitConfig.shared_weight
-    assert weight(material_known=False, environment=True, mirror=True) == FitConfig.shared_weight
-    assert weight(material_known=True, environment=False, mirror=True) == FitConfig.shared_weight
-    args.shared_weight = 0.5
-    assert weight(material_known=True, environment=True, mirror=True) == 0.5
+    assert main(["fit", "--targets", str(env_targets), "--out", str(out), "--iterations", "8", "--no-progress"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["shared_weight"] == ENV_SHARED_WEIGHT and m["loss"] == "huber"          # kr 0, material stated
+    assert m["noise_weights"]["at_iteration"] == 2 and m["noise_weights"]["from"] == "residuals"
+    args = build_parser().parse_args(["fit", "--targets", "t", "--out", "o", "--iterations", "40"])
+    cfg = lambda **kw: config_from_args(args, (8, 16), "tangent", "bicubic", **kw)
+    assert cfg(material_known=True, environment=True, mirror=True).shared_weight == 0.0
+    known = cfg(material_known=True, environment=True, mirror=False)
+    assert (known.shared_weight, known.loss, known.reweigh_at) == (ENV_SHARED_WEIGHT, "huber", 10)
+    unknown = cfg(material_known=False, environment=True, mirror=True)
+    assert (unknown.shared_weight, unknown.loss, unknown.reweigh_at) == (FitConfig.shared_weight, FitConfig.loss, 0)
+    plain = cfg(material_known=True, environment=False, mirror=True)
+    assert (plain.shared_weight, plain.loss, plain.reweigh_at) == (FitConfig.shared_weight, FitConfig.loss, 0)
+    args.shared_weight, args.loss, args.reweigh_at = 0.5, "l1", 0
+    given = cfg(material_known=True, environment=True, mirror=True)
+    assert (given.shared_weight, given.loss, given.reweigh_at) == (0.5, "l1", 0)

@@ -58,7 +58,7 @@ def _texels(args, radius_px):
 def capture_config(args, radius_px):
     """The FitConfig of a capture fit from the fit command's options."""
     from .config import FitConfig
-    loss = args.loss if args.loss != "l2" else ("l1" if args.highlights in ("robust", "both") else "l2")
+    loss = args.loss or ("l1" if args.highlights in ("robust", "both") else "l2")
     return FitConfig(optimizer=args.optimizer, iterations=args.iterations, schedule=_texels(args, radius_px), lr=args.lr,
                      smoothness=args.smoothness, loss=loss, backend="shader",
                      normal_model=args.normal_model or "tangent", scheme=args.scheme or "bilinear",

@@ -187,7 +187,7 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
     metrics = {"final_loss": log[-1]["loss"] if log else None, "iterations": cfg.iterations,
                "seconds": time.perf_counter() - t_start, "optimizer": cfg.optimizer, "backend": cfg.backend,
                "observed_fraction": float(scored.mean()), "normal_model": cfg.normal_model, "scheme": cfg.scheme,
-               "resolution": f"{shape[0]}x{shape[1]}", "levels": cfg.levels, "shared_weight": cfg.shared_weight,
+               "resolution": f"{shape[0]}x{shape[1]}", "levels": cfg.levels, "shared_weight": cfg.shared_weight, "loss": cfg.loss,
                "supersample": cfg.supersample, **mparam.describe(np.asarray(mvalues), mask)}
     if wrap_u:
         metrics["seen_fraction_with_caps"] = float(seen.mean())
