@@ -261,15 +261,16 @@ def scene_dict(scene, normal_model="tangent", scheme="bilinear", integrator="dir
 
 
 def render_mitsuba(scene, normal_model="tangent", scheme="bilinear", spp=64, seed=0,
-                   integrator="direct", lights=None):
-    """Render one image per light with Mitsuba; returns (H, W, 3) numpy arrays."""
+                   integrator="direct", lights=None, sampler="independent"):
+    """Render one image per light with Mitsuba (``sampler``: one of MITSUBA_SAMPLERS); returns
+    (H, W, 3) numpy arrays."""
     import mitsuba as mi
     from dataclasses import replace
     lights = scene.lights if lights is None else lights
     images = []
     for light in lights or [None]:
         single = replace(scene, lights=[light] if light is not None else [])
-        ms = mi.load_dict(scene_dict(single, normal_model, scheme, integrator))
-        img = mi.render(ms, spp=spp, seed=seed)
+        ms = mi.load_dict(scene_dict(single, normal_model, scheme, integrator, sampler=sampler))
+        img = mi.render(ms, spp=sample_count(sampler, spp), seed=seed)
         images.append(np.array(img, dtype=np.float32)[..., :3])
     return images

@@ -25,6 +25,7 @@ from .._scene.scene import Camera, Material, Scene, rotating_light
 REPEATS = 5
 ITERATION_REPEATS = 31     # an iteration takes 0.2-3 ms here: five of them make a noisy median
 FIT_SUPERSAMPLE = 8        # the fits' sub-samples per pixel side (see fitting)
+TARGET_SAMPLER = "multijitter"   # the fit targets' Mitsuba sampler (see fitting)
 
 
 def timed(fn, repeats=REPEATS):
@@ -149,7 +150,9 @@ def fitting(T, quick):
     from .._render.shader import trace
     scene, lights, truth = _sphere_problem(T)
     flat = replace(scene, height=None)
-    targets = render_mitsuba(scene, spp=64 if quick else 256, seed=7)
+    # stratified, as the demo's photographs: at 256 spp a quarter of the independent sampler's
+    # antialiasing noise, which set the fits' floor (0.020 on independent targets, README)
+    targets = render_mitsuba(scene, spp=64 if quick else 256, seed=7, sampler=TARGET_SAMPLER)
     mask, _ = observed_mask(trace(scene, T, 1), lights, truth.shape, True, None, T)
     n_it = 150 if quick else 1500
     # 8 x 8 sub-samples: the targets' bilinear height turns their normals at every texel edge, and
