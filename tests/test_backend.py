@@ -57,3 +57,30 @@ def test_cli_refuses_a_preset_old_llvm(tmp_path):
     r = _cli(["render", "scenes/polygon.xml", "--out", str(tmp_path / "o.exr")],
              {"DRJIT_LIBLLVM_PATH": "/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1"})
     assert r.returncode == 2 and "LLVM 15" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_aligned_float_is_read_by_aligned_loads(T, capfd):
+    """A numpy slice off a 64-byte boundary, through aligned_float, keeps its values and is read
+    by 64-byte aligned vector loads: the kernel's code (and so its cache entry) does not depend on
+    where numpy placed the array (README: why the turntable's fits paid ~20 s twice)."""
+    import re
+    import drjit as dr
+    import numpy as np
+    from bumpfit._base.backend import aligned_float
+    base = np.arange(4200, dtype=np.float32)
+    off = next(k for k in range(1, 16) if base[k:].ctypes.data % 64)
+    src = base[off:off + 4096]
+    x = aligned_float(T, src)
+    assert np.array_equal(np.array(x), src)
+    capfd.readouterr()
+    level = dr.log_level()
+    dr.set_log_level(dr.LogLevel.Info)
+    dr.set_flag(dr.JitFlag.PrintIR, True)
+    try:
+        dr.eval(x * 3.0 + 1.375)
+    finally:
+        dr.set_flag(dr.JitFlag.PrintIR, False)
+        dr.set_log_level(level)
+    ir = "".join(capfd.readouterr())
+    aligns = re.findall(r"load <\d+ x float>, ptr %\w+, align (\d+)", ir)
+    assert aligns and set(aligns) == {"64"}, aligns

@@ -127,3 +127,19 @@ def array_namespace(double: bool = False):
         Array2=getattr(mod, "Array2" + s), Array3=getattr(mod, "Array3" + s),
         Matrix3=getattr(mod, "Matrix3" + s), Tensor=getattr(mod, "TensorXf64" if double else "TensorXf"),
         UInt=mod.UInt, Int=mod.Int, Bool=mod.Bool, double=double)
+
+
+def aligned_float(T, values):
+    """A Dr.Jit Float over a 64-byte aligned float32 copy of ``values`` (numpy). Dr.Jit maps
+    numpy memory without copying, and the CPU backend compiles a kernel for the alignment of
+    each array it reads: an input numpy happened to place off a 64-byte boundary changes the
+    kernel's code, so a frozen fit's loss (one kernel of ~130k operations for 48 images, ~20 s to
+    build) missed the kernel cache from run to run and was built again when its weights were
+    replaced (measured: README). Kept alive by the array that maps it."""
+    import numpy as np
+    flat = np.ascontiguousarray(values, dtype=np.float32).ravel()
+    buf = np.empty(flat.size + 16, np.float32)
+    start = (-buf.ctypes.data % 64) // 4
+    out = buf[start:start + flat.size]
+    out[...] = flat
+    return T.Float(out)

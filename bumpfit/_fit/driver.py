@@ -17,6 +17,7 @@ from dataclasses import dataclass, replace
 import drjit as dr
 import numpy as np
 
+from .._base.backend import aligned_float
 from .._base.errors import BumpfitError
 from .checkpoint import _adam_states, _restore_adam, _save_checkpoint, load_checkpoint
 from .config import FitConfig
@@ -243,7 +244,7 @@ def _run_adam(grads, param, cfg, variables, start_it, n_iters, adam, record, sav
     from drjit.opt import Adam
     opt = Adam(lr=cfg.lr)
     for key, value in variables.items():
-        opt[key] = T.Float(np.asarray(value, np.float32))
+        opt[key] = aligned_float(T, value)
     if adam is not None:
         _restore_adam(opt, adam, T)
     snapshot = lambda: {k: np.array(opt[k], dtype=np.float64) for k in variables}
@@ -283,11 +284,11 @@ def _run_optimistix(grads, param, cfg, coeffs, n_iters, record, T, fixed=None):
     (the material) held at their values."""
     from .jax_bridge import minimise
     evals = {"n": 0}
-    held = {k: T.Float(np.asarray(v, np.float32)) for k, v in (fixed or {}).items()}
+    held = {k: aligned_float(T, v) for k, v in (fixed or {}).items()}
     dr.make_opaque(held)
 
     def value_and_grad(x):
-        x = T.Float(np.asarray(x, np.float32))
+        x = aligned_float(T, x)
         dr.make_opaque(x)
         loss, g = grads({"x": x, **held})
         value = float(loss[0])

@@ -20,6 +20,7 @@ from .._render.env_lighting import lighting_of
 from .._render.shader import Hits, environment_term, render, shade, shade_normals, to_numpy, trace
 from .._scene.height import HeightField
 from .._scene.scene import DirectionalLight, PointLight
+from .._base.backend import aligned_float
 from .._base.errors import BumpfitError
 from .config import FitConfig
 from .objective import Objective, _residual_loss
@@ -247,7 +248,7 @@ class ShaderProblem(Objective):
             samples = view_samples(vscene, T, cfg.supersample, pixel_mask, cfg.min_view_cos,
                                    neighbours=cfg.pixel_area == "corrected")
             idx = samples.pixels
-            tg = [T.Array3(*(T.Float(np.ascontiguousarray(targets[k].reshape(-1, 3)[idx, c])) for c in range(3)))
+            tg = [T.Array3(*(aligned_float(T, targets[k].reshape(-1, 3)[idx, c]) for c in range(3)))
                   for k in images]
             dr.make_opaque(tg)
             weights = None
@@ -257,7 +258,7 @@ class ShaderProblem(Objective):
                 # mean: a median can be 0 where the light leaves half the lanes dark)
                 lum = [targets[k].reshape(-1, 3)[idx].mean(1) for k in images]
                 ref = max(float(np.mean(np.concatenate(lum))), 1e-12) if idx.size else 1.0
-                weights = [T.Float((1.0 / (1.0 + cfg.noise_weight * np.maximum(y, 0.0) / ref)).astype(np.float32))
+                weights = [aligned_float(T, 1.0 / (1.0 + cfg.noise_weight * np.maximum(y, 0.0) / ref))
                            for y in lum]
             elif cfg.reweigh_at:        # ones until reweigh_by_noise: a frozen loss keeps one layout
                 weights = [dr.full(T.Float, 1.0, len(idx)) for _ in images]
@@ -516,7 +517,7 @@ class ShaderProblem(Objective):
     def _set_noise_weights(self, view, per_image):
         """The view's loss weights: each image's weights before reweighing times its noise weights
         (one per lane), opaque so that the frozen loss reads them as inputs."""
-        view.weights = [self.T.Float((prior * w).astype(np.float32)) for prior, w in zip(view.prior_weights, per_image)]
+        view.weights = [aligned_float(self.T, prior * w) for prior, w in zip(view.prior_weights, per_image)]
         dr.make_opaque(view.weights)
 
     def loss(self, values, shape, material=None, env_scale=None):
