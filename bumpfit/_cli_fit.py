@@ -9,11 +9,12 @@ from ._base.errors import BumpfitError
 
 # Under an environment the residual a view's images share is mostly the room's model error and
 # its noise, and a path tracer's noise varies ~25x over the sphere (README: the whole peel):
-# measured on Mitsuba's targets (the 48-image turntable 0.116 -> 0.053, one view under the
-# sunsky 0.036 -> 0.035, under hall.exr 0.54 -> 0.45)
+# measured on Mitsuba's targets (material stated: the 48-image turntable 0.116 -> 0.053, one view
+# under the sunsky 0.036 -> 0.035, under hall.exr 0.54 -> 0.45; roughplastic, material unknown,
+# one view, the noise weights alone: under the sunsky 0.20-0.22 -> 0.11-0.13)
 ENV_SHARED_WEIGHT = 0.03
 ENV_LOSS = "huber"
-ENV_REWEIGH_FRACTION = 0.25      # of the last stage's Adam iterations
+ENV_REWEIGH_FRACTION = 0.25      # of the last stage's Adam iterations, the material known
 
 
 def add_fit_options(p, positive_int, finite_float, iterations):
@@ -60,8 +61,9 @@ def add_fit_options(p, positive_int, finite_float, iterations):
     p.add_argument("--reweigh-at", type=int, default=None, metavar="N",
                    help="at Adam iteration N of the last stage, weigh each pixel by its inverse noise variance, "
                         "estimated from how the residuals of a view's images spread about their mean (iteratively "
-                        "reweighted least squares, for a path tracer's uneven noise; README) (default: a quarter of "
-                        "the last stage for targets under an environment whose material they state, else 0: off)")
+                        "reweighted least squares, for a path tracer's uneven noise; README) (default under an "
+                        "environment: a quarter into Adam's iterations, or with the material unknown midway between "
+                        "its warm-up and the polish; else 0: off)")
     p.add_argument("--noise-from", choices=NOISE_FROM, default=d.noise_from,
                    help="--reweigh-at's noise estimate: 'residuals' (how a view's images spread about their mean: a "
                         "path tracer's environment noise) or 'pixel' (the model's own variance over each pixel's "
@@ -139,10 +141,11 @@ def config_from_args(args, height_shape, normal_model, scheme, material_known=Tr
         # an unknown material's albedo and the room's scale are read from the shared part too (at
         # 0.03 one view's normals under the probe at 10x went 2.0 -> 3.1 deg; README)
         shared_weight = FitConfig.shared_weight
-    # a path tracer's environment noise, uneven over the sphere, with its glints: Huber's loss
-    # and each pixel weighed by its noise (measured where the material is known; README)
-    env_known = environment and material_known
-    loss = args.loss or (ENV_LOSS if env_known else FitConfig.loss)
+    # a path tracer's environment noise, uneven over the sphere, with its glints: each pixel
+    # weighed by its noise (below) and, with the material stated, Huber's loss (README: the whole
+    # peel). Not with it unknown: there the L-BFGS polish on Huber's loss fell into a second
+    # minimum in half the runs of one target set (roughplastic under the sunsky 0.10 or 1.1-1.3)
+    loss = args.loss or (ENV_LOSS if environment and material_known else FitConfig.loss)
     cfg = FitConfig(optimizer=args.optimizer, iterations=args.iterations, schedule=schedule, lr=args.lr,
                      smoothness=args.smoothness, loss=loss, huber_delta=args.huber_delta, shared_weight=shared_weight, backend=args.backend,
                      normal_model=args.normal_model or normal_model, scheme=args.scheme or scheme,
@@ -156,9 +159,21 @@ def config_from_args(args, height_shape, normal_model, scheme, material_known=Tr
                                         (3 * args.iterations // 5 if unknown and args.optimizer == "adam" else 0)),
                      env=replace(FitConfig().env, glossy=args.env_glossy, glossy_samples=args.env_samples,
                                  glossy_kernel=args.env_glossy_kernel))
-    if args.reweigh_at is None and env_known and cfg.optimizer == "adam" and cfg.backend == "shader":
-        cfg = replace(cfg, reweigh_at=int(ENV_REWEIGH_FRACTION * (cfg.stage_iterations()[-1] - cfg.polish_iterations)))
+    if args.reweigh_at is None and environment and cfg.optimizer == "adam" and cfg.backend == "shader":
+        cfg = replace(cfg, reweigh_at=env_reweigh_at(cfg))
     return cfg.validate()
+
+
+def env_reweigh_at(cfg):
+    """The Adam iteration of the last stage at which an environment-lit fit weighs its pixels by
+    their noise: a quarter into Adam's share with the material known; with it unknown, midway
+    between the material's warm-up (the residuals are the material's before) and the polish."""
+    adam = cfg.stage_iterations()[-1] - cfg.polish_iterations
+    unknown = cfg.fit_albedo != "none" or cfg.fit_specular or cfg.fit_ior or cfg.fit_falloff or cfg.fit_env_scale
+    if not unknown:
+        return int(ENV_REWEIGH_FRACTION * adam)
+    warmup = min(cfg.material_warmup, adam // 2) if len(cfg.schedule) == 1 else 0
+    return (warmup + adam) // 2
 
 
 def run_fit(targets, cfg, out, resume, progress=True):

@@ -369,9 +369,10 @@ def test_fit_reads_the_sky_through_a_ggx_stack(env_targets, tmp_path):
 def test_fit_defaults_follow_what_the_targets_state(env_targets, tmp_path):
     """`bumpfit fit` under an environment: the residual a view's images share (the room's) left
     out where the stated material has a mirror term (its image of a sharp probe traps the
-    height), else weighed 0.03, with Huber's loss and the pixels weighed by their noise from a
-    quarter of the iterations on. An unknown material, or no environment: the plain defaults.
-    Given options win."""
+    height), else weighed 0.03, with Huber's loss; the pixels weighed by their noise from a
+    quarter into Adam's iterations (material stated) or midway between the material's warm-up
+    and the polish (unknown: its shared weight and loss stay 0.1 and L2). No environment: the
+    plain defaults. Given options win."""
     from bumpfit._cli_fit import ENV_SHARED_WEIGHT, config_from_args
     from bumpfit._fit.config import FitConfig
     from bumpfit.cli import build_parser
@@ -386,7 +387,8 @@ def test_fit_defaults_follow_what_the_targets_state(env_targets, tmp_path):
     known = cfg(material_known=True, environment=True, mirror=False)
     assert (known.shared_weight, known.loss, known.reweigh_at) == (ENV_SHARED_WEIGHT, "huber", 10)
     unknown = cfg(material_known=False, environment=True, mirror=True)
-    assert (unknown.shared_weight, unknown.loss, unknown.reweigh_at) == (FitConfig.shared_weight, FitConfig.loss, 0)
+    # 40 iterations: 24 of L-BFGS polish, Adam's 16 with a warm-up of 8: midway 12
+    assert (unknown.shared_weight, unknown.loss, unknown.reweigh_at) == (FitConfig.shared_weight, FitConfig.loss, 12)
     plain = cfg(material_known=True, environment=False, mirror=True)
     assert (plain.shared_weight, plain.loss, plain.reweigh_at) == (FitConfig.shared_weight, FitConfig.loss, 0)
     args.shared_weight, args.loss, args.reweigh_at = 0.5, "l1", 0
