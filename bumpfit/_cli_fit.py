@@ -160,20 +160,16 @@ def config_from_args(args, height_shape, normal_model, scheme, material_known=Tr
                      env=replace(FitConfig().env, glossy=args.env_glossy, glossy_samples=args.env_samples,
                                  glossy_kernel=args.env_glossy_kernel))
     if args.reweigh_at is None and environment and cfg.optimizer == "adam" and cfg.backend == "shader":
-        cfg = replace(cfg, reweigh_at=env_reweigh_at(cfg))
+        cfg = replace(cfg, reweigh_at=env_reweigh_at(cfg, material_known))
     return cfg.validate()
 
 
-def env_reweigh_at(cfg):
+def env_reweigh_at(cfg, material_known):
     """The Adam iteration of the last stage at which an environment-lit fit weighs its pixels by
     their noise: a quarter into Adam's share with the material known; with it unknown, midway
     between the material's warm-up (the residuals are the material's before) and the polish."""
-    adam = cfg.stage_iterations()[-1] - cfg.polish_iterations
-    unknown = cfg.fit_albedo != "none" or cfg.fit_specular or cfg.fit_ior or cfg.fit_falloff or cfg.fit_env_scale
-    if not unknown:
-        return int(ENV_REWEIGH_FRACTION * adam)
-    warmup = min(cfg.material_warmup, adam // 2) if len(cfg.schedule) == 1 else 0
-    return (warmup + adam) // 2
+    adam, warmup = cfg.adam_share(len(cfg.schedule) - 1)
+    return int(ENV_REWEIGH_FRACTION * adam) if material_known else (warmup + adam) // 2
 
 
 def run_fit(targets, cfg, out, resume, progress=True):

@@ -138,6 +138,17 @@ class FitConfig:
         base[-1] += self.iterations - sum(base)       # the finest stage takes the remainder
         return base
 
+    def adam_share(self, stage: int) -> tuple:
+        """(Adam's iterations, the material warm-up's) in ``stage``: the last stage ends in the
+        L-BFGS polish; the warm-up, in which only the material moves, is the first stage's, at
+        most half of Adam's, where the material has unknowns of its own (a constant albedo is
+        solved in closed form inside the loss)."""
+        iters = self.stage_iterations()[stage]
+        polish = min(self.polish_iterations, iters - 1) if stage == len(self.schedule) - 1 else 0
+        adam = iters - polish
+        moving = self.fit_albedo == "texel" or self.fit_specular or self.fit_ior or self.fit_env_scale or self.fit_falloff
+        return adam, (min(self.material_warmup, adam // 2) if stage == 0 and moving else 0)
+
 
 def parse_schedule(text: str):
     """'16x32,32x64,64x128' -> ((16, 32), (32, 64), (64, 128)) as H x W."""

@@ -136,10 +136,9 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                 return problem.loss(param.compose(v["x"]), shape, material, env_scale)
             grads = partial_context(gradient_function(objective, freeze=problem.freezable), (problem, param, mparam))
             if cfg.optimizer == "adam":
-                polish = min(cfg.polish_iterations, stage_iters[s] - 1) if s + 1 == len(cfg.schedule) else 0
-                adam_iters = stage_iters[s] - polish
                 # the material alone for at most half of Adam's share: the height moves with it after
-                warmup = min(cfg.material_warmup, adam_iters // 2) if (s == 0 and mparam.size) else 0
+                adam_iters, warmup = cfg.adam_share(s)
+                polish = stage_iters[s] - adam_iters
                 def reweigh(v):
                     """The loss's weights from the noise the current fit leaves (IRLS)."""
                     material = mparam.material(v["m"]) if "m" in v else None

@@ -267,10 +267,11 @@ def render_mitsuba(scene, normal_model="tangent", scheme="bilinear", spp=64, see
     import mitsuba as mi
     from dataclasses import replace
     lights = scene.lights if lights is None else lights
+    spp = sample_count(sampler, spp)
     images = []
     for light in lights or [None]:
         single = replace(scene, lights=[light] if light is not None else [])
         ms = mi.load_dict(scene_dict(single, normal_model, scheme, integrator, sampler=sampler))
-        img = mi.render(ms, spp=sample_count(sampler, spp), seed=seed)
+        img = mi.render(ms, spp=spp, seed=seed)
         images.append(np.array(img, dtype=np.float32)[..., :3])
     return images
