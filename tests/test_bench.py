@@ -17,7 +17,7 @@ def test_bench_quick_structure(tmp_path, capsys):
                  "forward_pareto.png", "pareto.png", "scaling.png"):
         assert (out / name).is_file(), name
     res = json.loads((out / "bench.json").read_text())
-    for key in ("forward", "normal_models", "fit_curves", "fit_summary", "ratios", "scaling", "scaling_exponents",
+    for key in ("forward", "normal_models", "fit_curves", "fit_summary", "ratios", "scaling", "scaling_exponents", "work_exponents",
                 "ceiling", "throughput", "machine", "date"):
         assert key in res, key
     assert {r["method"] for r in res["forward"]} == {"shader", "mitsuba plugin (tangent)", "mitsuba bumpmap"}
@@ -25,7 +25,7 @@ def test_bench_quick_structure(tmp_path, capsys):
         assert r["first_call_s"] >= 0 and r["median_s"] > 0 and math.isfinite(r["median_s"])
     assert any(name.startswith("peer: Mitsuba recipe") for name in res["fit_summary"])
     assert any(name.startswith("peer: photometric stereo") for name in res["fit_summary"])
-    assert set(res["scaling_exponents"]) == {"pixels", "lights", "texels"}
+    assert set(res["scaling_exponents"]) == set(res["work_exponents"]) == {"pixels", "lights", "texels"}
     assert 0 < res["throughput"]["fraction_of_fma_peak_forward"] < 1
     assert "height error ratio" in (out / "bench.md").read_text()
 
@@ -63,3 +63,23 @@ def test_flops_are_counted_in_the_kernels_ir(T):
     flops, seconds, launches = kernel_flops(run)
     assert launches == 1 and seconds >= 0
     assert flops == (2 * k + 1) * n
+
+
+def test_iteration_work_is_affine_in_lanes_and_lights(T):
+    """The work exponents rest on flops counted per kernel times its lanes: an iteration's flops
+    must be affine in the loss's lanes (pixels) and in the lights, and the lights' intercept (the
+    height's interpolation, the normal and their backward pass, done once a pixel and shared by
+    every light) must outweigh one light's share: why the lights' work exponent stays below 1."""
+    import numpy as np
+    from bumpfit._study.bench import _iteration_problem, iteration_flops
+    texels = (16, 32)
+    lanes = [_iteration_problem(T, image, 2, texels)[0].views[0].samples.surface_pixels for image in (24, 32, 48)]
+    by_pixels = [iteration_flops(T, image, 2, texels) for image in (24, 32, 48)]
+    slope, intercept = np.polyfit(lanes, by_pixels, 1)
+    assert slope > 0
+    assert np.allclose(np.polyval([slope, intercept], lanes), by_pixels, rtol=1e-9)
+    lights = (2, 3, 4)      # (one light has no shared residual to split off: another loss)
+    by_lights = [iteration_flops(T, 32, k, texels) for k in lights]
+    per_light, shared = np.polyfit(lights, by_lights, 1)
+    assert np.allclose(np.polyval([per_light, shared], lights), by_lights, rtol=1e-9)
+    assert shared > per_light > 0

@@ -308,9 +308,11 @@ def test_env_blur_continuation_blurs_the_room_per_stage(T):
 
 def test_frozen_loss_replays_what_an_unfrozen_evaluation_gives(T):
     """The frozen loss finds its inputs by traversing only the arrays each view declares
-    (View.DRJIT_STRUCT): two views under an environment with per-image weights, recorded at one
+    (View.DRJIT_STRUCT: its lanes', lights' and targets' arrays as one flat tuple, its weights
+    and environment): two views under an environment with per-image weights, recorded at one
     height and replayed at another, and again after the weights are replaced (what
-    reweigh_by_noise does), agree with unfrozen evaluations."""
+    reweigh_by_noise does), agree with unfrozen evaluations; the flattened fields cannot be
+    replaced (a replay would go on reading the old arrays)."""
     from bumpfit._fit.objective import gradient_function
     from bumpfit._scene.environment import LatLongEnvironment
     scene, lights, _, truth = tiny_problem(T, texels=(8, 16), image=32, lights=3, ks=0.3)
@@ -336,3 +338,5 @@ def test_frozen_loss_replays_what_an_unfrozen_evaluation_gives(T):
         (lf, gf), (lp, gp) = (fn({"x": T.Float(x)}, problem) for fn in (frozen, plain))
         assert float(lf[0]) == pytest.approx(float(lp[0]), rel=1e-5)
         assert np.allclose(np.array(gf["x"]), np.array(gp["x"]), rtol=1e-4, atol=1e-6 * np.abs(np.array(gp["x"])).max())
+    with pytest.raises(AttributeError, match="fixed once the view is made"):
+        problem.views[0].targets = list(problem.views[0].targets)

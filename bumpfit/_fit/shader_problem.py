@@ -11,7 +11,7 @@ compiled kernel.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, fields, is_dataclass, replace
 
 import drjit as dr
 import numpy as np
@@ -199,16 +199,47 @@ class View:
     weights: list = None        # per image, Float over the lanes (cfg.noise_weight, cfg.reweigh_at), or None
     prior_weights: list = None  # cfg.reweigh_at: per image, the weights before reweigh_by_noise (numpy)
 
+    fixed_inputs: tuple = field(default=(), repr=False)   # set by __post_init__ (below)
+
     # What a frozen loss traverses on every call to find its inputs: the arrays the loss reads,
     # nothing else. The host values (scene, lights, camera) are fixed when the view is made and
-    # enter the recording as constants; traversing them cost ~0.2 ms a call (the fit iteration's
-    # largest fixed cost at 128^2, bench `iteration_cost`).
-    DRJIT_STRUCT = {"samples": object, "device_lights": list, "targets": list, "weights": object,
-                    "environment": object}
+    # enter the recording as constants; traversing them cost ~0.2 ms a call. The arrays of the
+    # lanes, lights and targets, never replaced once the view is made, are traversed as one flat
+    # tuple: Dr.Jit walking their ~20 dataclasses (a light, the lanes' hits and surface points)
+    # cost ~0.05 ms a call, a sixth of an iteration at 128^2 (bench `iteration_cost`). The
+    # weights (replaced by reweighing) and the environment are read where they are.
+    DRJIT_STRUCT = {"fixed_inputs": tuple, "weights": object, "environment": object}
+
+    _FIXED = ("samples", "device_lights", "targets")
+
+    def __post_init__(self):
+        self.fixed_inputs = tuple(array_leaves(tuple(getattr(self, name) for name in self._FIXED)))
+
+    def __setattr__(self, name, value):
+        if name in self._FIXED and self.__dict__.get("fixed_inputs"):
+            # a frozen loss would go on replaying the arrays it was recorded with
+            raise AttributeError(f"View.{name} is fixed once the view is made (a frozen loss reads it through "
+                                 "fixed_inputs); make a new problem instead")
+        super().__setattr__(name, value)
 
     @property
     def environment(self):
         return self.scene.environment
+
+
+def array_leaves(tree, out=None):
+    """The Dr.Jit arrays in ``tree`` (lists, tuples, dataclasses), depth first; anything else
+    (numpy arrays, ints) is skipped: it enters a recording as a constant."""
+    out = [] if out is None else out
+    if dr.is_array_v(tree):
+        out.append(tree)
+    elif isinstance(tree, (list, tuple)):
+        for item in tree:
+            array_leaves(item, out)
+    elif is_dataclass(tree) and not isinstance(tree, type):
+        for f in fields(tree):
+            array_leaves(getattr(tree, f.name), out)
+    return out
 
 
 def _view_key(camera, rotation):

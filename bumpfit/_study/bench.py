@@ -232,34 +232,55 @@ def ratios(curves, summary):
 
 # --- 4. scaling -----------------------------------------------------------------------------------
 
+def _iteration_problem(T, image, lights, texels):
+    """The bench's fit problem at one size: the sphere's shader problem (zero targets), its
+    value-and-gradient's objective, and the unknowns' starting values."""
+    from .._fit.shader_problem import ShaderProblem
+    scene, ls, _ = _sphere_problem(T, texels=texels, image=image, lights=lights)
+    targets = [np.zeros((image, image, 3), np.float32)] * lights
+    cfg = FitConfig(schedule=(texels,), supersample=1)
+    problem = ShaderProblem(replace(scene, height=None), ls, targets, 0.01, cfg, T)
+    return problem, (lambda v, p: p.loss(v["x"], texels)), T.Float(np.zeros(texels[0] * texels[1], np.float32))
+
+
+def _iteration_step(grads, problem, x):
+    """One iteration as the fit runs it: fresh unknowns (a copy of ``x``), loss and gradient."""
+    def step():
+        v = {"x": type(x)(x)}
+        dr.make_opaque(v)
+        loss, g = grads(v, problem)
+        dr.eval(loss, g["x"])
+        return g["x"]
+    return step
+
+
 def iteration_cost(T, image, lights, texels, memory=False, frozen=True):
     """(first, median) seconds of one fit iteration (all lights rendered + backward), as the fit
     runs it (its value-and-gradient frozen by default: replays skip Python's tracing); with
     ``memory`` also Dr.Jit's peak allocation (MB) from building the problem to the last repeat."""
     from .._fit.objective import gradient_function
-    from .._fit.shader_problem import ShaderProblem
     backend = dr.JitBackend.CUDA if _variant().startswith("cuda") else dr.JitBackend.LLVM
     if memory:
         dr.sync_thread()
         dr.flush_malloc_cache()
         dr.detail.malloc_clear_statistics()
-    scene, ls, _ = _sphere_problem(T, texels=texels, image=image, lights=lights)
-    targets = [np.zeros((image, image, 3), np.float32)] * lights
-    cfg = FitConfig(schedule=(texels,), supersample=1)
-    problem = ShaderProblem(replace(scene, height=None), ls, targets, 0.01, cfg, T)
-    grads = gradient_function(lambda v, p: p.loss(v["x"], texels), freeze=frozen and problem.freezable)
-    x = T.Float(np.zeros(texels[0] * texels[1], np.float32))
-
-    def step():
-        v = {"x": T.Float(x)}
-        dr.make_opaque(v)
-        loss, g = grads(v, problem)
-        dr.eval(loss, g["x"])
-        return g["x"]
+    problem, objective, x = _iteration_problem(T, image, lights, texels)
+    step = _iteration_step(gradient_function(objective, freeze=frozen and problem.freezable), problem, x)
     first, med, _ = timed(step, repeats=ITERATION_REPEATS)
     if memory:
         return first, med, dr.detail.malloc_watermark(backend) / 2 ** 20
     return first, med
+
+
+def iteration_flops(T, image, lights, texels):
+    """Floating-point operations of one fit iteration, counted in its kernels' IR (see
+    ``kernel_flops``; traced, not replayed: a replay's kernels carry no IR). Their growth with a
+    size is what a machine without any fixed cost would show as its time exponent."""
+    from .._fit.objective import gradient_function
+    problem, objective, x = _iteration_problem(T, image, lights, texels)
+    step = _iteration_step(gradient_function(objective, freeze=False), problem, x)
+    step()
+    return kernel_flops(step)[0]
 
 
 # --- flops from the kernels themselves -------------------------------------------------------------
@@ -321,23 +342,27 @@ def scaling(T, quick):
     sweeps = {"pixels": [((s, 8, (64, 128)), s * s) for s in ((64, 128, 256) if quick else (64, 128, 256, 512))],
               "lights": [((128, k, (64, 128)), k) for k in ((1, 4, 16) if quick else (1, 2, 4, 8, 16, 32))],
               "texels": [((128, 8, (h, 2 * h)), 2 * h * h) for h in ((16, 64, 256) if quick else (16, 32, 64, 128, 256))]}
-    rows, exps = [], {}
+    rows, exps, work = [], {}, {}
     for axis, configs in sweeps.items():
-        xs, ts = [], []
+        xs, ts, fs = [], [], []
         for (image, lights, texels), x in configs:
             first, med, mem = iteration_cost(T, image, lights, texels, memory=True)
+            flops = iteration_flops(T, image, lights, texels)
             rows.append({"axis": axis, "x": x, "image": image, "lights": lights, "texels": f"{texels[0]}x{texels[1]}",
-                         "first_call_s": first, "median_s": med, "peak_drjit_mb": mem})
+                         "first_call_s": first, "median_s": med, "peak_drjit_mb": mem, "mflop": flops / 1e6})
             xs.append(x)
             ts.append(med)
+            fs.append(flops)
         exps[axis] = scaling_exponent(xs, ts, SCALING_FIT_FROM[axis])
-    return rows, exps
+        work[axis] = scaling_exponent(xs, fs, SCALING_FIT_FROM[axis])
+    return rows, exps, work
 
 
 def scaling_exponent(xs, ts, fit_from):
-    """The slope of log t against log x over the sizes from ``fit_from`` on (None below two)."""
+    """The slope of log t against log x over the sizes from ``fit_from`` on (None below two, or
+    where a t is not positive)."""
     keep = [(x, t) for x, t in zip(xs, ts) if x >= fit_from]
-    if len(keep) < 2:
+    if len(keep) < 2 or min(t for _, t in keep) <= 0:     # (no flops counted: a backend without LLVM IR)
         return None
     x, t = np.log(np.array(keep, np.float64)).T
     return float(np.polyfit(x, t, 1)[0])
@@ -477,6 +502,9 @@ def _markdown(res):
               "64 x 128 grid, amplitude 0.01): " + "; ".join(f"{r['scheme']} k={r['frequency']}: {r['mean_deg']:.3g}"
                                                            for r in res["scheme_errors"]) + "."]
     lines += ["", "Scaling exponents (time per iteration ~ x^e): " + ", ".join(f"{k} {v:.2f}" for k, v in res["scaling_exponents"].items() if v is not None) + "."]
+    lines += ["Work exponents (the iteration's kernels' floating-point operations ~ x^e, counted in their IR: "
+              "what a machine without fixed costs would show): " + ", ".join(
+                  f"{k} {v:.2f}" for k, v in res["work_exponents"].items() if v is not None) + "."]
     return "\n".join(lines) + "\n"
 
 
@@ -539,8 +567,8 @@ def run_bench(out, quick=False, progress=True):
     res["fit_curves"], res["fit_summary"], res["observed_fraction"] = curves, summary, observed
     res["ratios"] = ratios(curves, summary)
     steps.update()
-    scale_rows, exps = scaling(T, quick)
-    res["scaling"], res["scaling_exponents"] = scale_rows, exps
+    scale_rows, exps, work = scaling(T, quick)
+    res["scaling"], res["scaling_exponents"], res["work_exponents"] = scale_rows, exps, work
     steps.update()
     res["ceiling"] = ceiling(T, quick)
     res["throughput"] = shader_throughput(T, res["ceiling"]["fma_gflops"], quick)
