@@ -242,6 +242,9 @@ def _run_bootstrap(targets, cfg, result, out, n, progress):
     return ["height_noise_std.exr"]
 
 
+LOW_SNR = 30.0      # the moving light's signal-to-noise below which the summary says the noise rules
+
+
 def _summary(metrics, out, written):
     def fmt(v):
         return f"{v:.4g}" if isinstance(v, float) else str(v)
@@ -252,6 +255,13 @@ def _summary(metrics, out, written):
         e = metrics["height_error_by_scale"]
         print(f"  height error       {fmt(e['lowpass'])} in wavelengths beyond ~{e['sigma_texels']:g} texels, "
               f"{fmt(e['rest'])} in the rest")
+    if metrics.get("moving_light") and metrics["moving_light"].get("snr") is not None:
+        snr = metrics["moving_light"]["snr"]
+        print(f"  moving light       signal-to-noise {fmt(snr)} (its spread between a view's targets / what "
+              f"the fit leaves of it)")
+        if snr < LOW_SNR:
+            print("  note: the height follows the targets' noise here (one view of 8 lights: 0.45 at 10.6, 0.10 "
+                  "at 42, README); more views, samples or a brighter moving light pay")
     if metrics.get("bootstrap"):
         b = metrics["bootstrap"]
         print(f"  bootstrap          the noise alone: height {fmt(b['height_rel_rmse'])}, normals "

@@ -210,6 +210,33 @@ def test_noise_weight_weighs_bright_pixels_down(T):
                                                                         rel=1e-3)
 
 
+def test_moving_light_snr_reads_the_signal_and_the_noise(T):
+    """moving_light_snr: targets with Gaussian noise of standard deviation s, each image its own;
+    at the true height the noise it reads is s and the signal the noise-free targets' spread
+    between the images (rms over the loss's lanes, images and channels), so the ratio halves
+    when s doubles; one image gives no ratio; a fit reports it in its metrics."""
+    scene, lights, clean, truth = tiny_problem(T, texels=(8, 16), image=48, lights=4, ks=0.3)
+    cfg = FitConfig(schedule=((8, 16),), iterations=4)
+    exact = T.Float((truth / 0.01).ravel().astype(np.float32))
+    rng = np.random.default_rng(2)
+    ratios = []
+    for s in (0.004, 0.008):
+        targets = [t + s * rng.standard_normal(t.shape) for t in clean]
+        problem = ShaderProblem(scene, lights, targets, 0.01, cfg, T)
+        got = problem.moving_light_snr(exact, (8, 16))
+        idx = problem.views[0].samples.pixels
+        lanes = np.stack([t.reshape(-1, 3)[idx] for t in clean])
+        signal = np.sqrt(np.mean((lanes - lanes.mean(0)) ** 2))
+        assert got["noise_rms"] == pytest.approx(s, rel=0.05)
+        assert got["signal_rms"] == pytest.approx(signal, rel=0.05)
+        ratios.append(got["snr"])
+    assert ratios[0] / ratios[1] == pytest.approx(2.0, rel=0.1)
+    one = ShaderProblem(scene, lights[:1], clean[:1], 0.01, cfg, T)
+    assert one.moving_light_snr(exact, (8, 16)) is None
+    r = fit(scene, lights, clean, 0.01, replace(cfg, checkpoint_every=0), truth=truth, T=T, progress=False)
+    assert np.isfinite(r.metrics["moving_light"]["signal_rms"]) and np.isfinite(r.metrics["moving_light"]["noise_rms"])
+
+
 def test_reweigh_by_noise_recovers_inverse_noise_variance(T):
     """reweigh_by_noise: targets with Gaussian noise of standard deviation s on the frame's left
     half and 2 s on its right; at the true height the estimated weights (inverse variances,

@@ -191,6 +191,9 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                "supersample": cfg.supersample, **mparam.describe(np.asarray(mvalues), mask)}
     if wrap_u:
         metrics["seen_fraction_with_caps"] = float(seen.mean())
+    snr = problem.moving_light_snr(D_final, shape, fitted_material, fitted_env_scale)
+    if snr is not None:
+        metrics["moving_light"] = snr
     if reweighed:
         metrics["noise_weights"] = {"at_iteration": cfg.reweigh_at, "from": cfg.noise_from, **reweighed}
     if cfg.fit_albedo == "constant":

@@ -27,6 +27,11 @@ class Objective:
 
     freezable = False
 
+    def moving_light_snr(self, values, shape, material=None, env_scale=None):
+        """The moving light's signal-to-noise at the fit (see ShaderProblem); None where the
+        problem cannot say."""
+        return None
+
     def value_and_grad(self, values_np, shape):
         """(loss, gradient) as a float and a numpy array at numpy height values (for the JAX
         bridge and tests): one unfrozen evaluation."""

@@ -545,6 +545,39 @@ class ShaderProblem(Objective):
             spread.append(w)
         return _weight_spread(spread)
 
+    def moving_light_snr(self, values, shape, material=None, env_scale=None):
+        """What the moving light gives the fit against the targets' noise, at the fit: a view's
+        images differ only in the light, so the targets' spread between them is the light's
+        signal plus the noise, and the residuals' spread between them is the noise (and what the
+        model misses of the light). Returns {"snr": signal rms / noise rms, "signal_rms",
+        "noise_rms"} per pixel, image and channel, pooled over the views of two images or more,
+        or None without any. One view of 8 lights, material stated (README): 10.6 under hall.exr
+        erred 0.45, 41.6 on the same at 2048 spp 0.10, 217 under the sunsky 0.035."""
+        with dr.suspend_grad():
+            per_view = self.model_images(values, shape, material, env_scale)
+            dr.eval([images for images in per_view if images is not None])
+        signal = noise = 0.0
+        images_dof = noise_dof = 0
+        for view, images in zip(self.views, per_view):
+            K = len(view.images)
+            if images is None or K < 2:
+                continue
+            t = np.stack([np.stack([np.array(tg[c], dtype=np.float64) for c in range(3)], -1) for tg in view.targets])
+            m = np.stack([np.stack([np.array(img[c], dtype=np.float64) for c in range(3)], -1) for img in images])
+            r = m - t
+            total = float(((t - t.mean(0)) ** 2).sum())           # signal + (K - 1) noise variances
+            left = float(((r - r.mean(0)) ** 2).sum())            # (K - 1) noise variances
+            signal += max(total - left, 0.0)
+            noise += left
+            images_dof += t.size
+            noise_dof += t.size // K * (K - 1)
+        if not noise_dof:
+            return None
+        signal_rms, noise_rms = np.sqrt(signal / images_dof), np.sqrt(noise / noise_dof)
+        # (no residual spread at all, a model exactly right on noise-free targets: no ratio to give)
+        return {"snr": float(signal_rms / noise_rms) if noise_rms > 0 else None,
+                "signal_rms": float(signal_rms), "noise_rms": float(noise_rms)}
+
     def _set_noise_weights(self, view, per_image):
         """The view's loss weights: each image's weights before reweighing times its noise weights
         (one per lane), opaque so that the frozen loss reads them as inputs."""
