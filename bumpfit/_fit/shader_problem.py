@@ -153,6 +153,11 @@ def _window_mean(values, pixels, camera):
     return total / np.maximum(uniform_filter(count.reshape(shape), NOISE_WINDOW, mode="constant").ravel()[pixels], 1e-12)
 
 
+def _stacked(images):
+    """Per-image Array3 over the lanes as one numpy array, images x lanes x 3 (float64)."""
+    return np.stack([np.stack([np.array(img[c], dtype=np.float64) for c in range(3)], -1) for img in images])
+
+
 def _weight_spread(weights):
     """The noise weights' 5th, 50th and 95th percentile over every lane (None without any)."""
     return [float(q) for q in np.percentile(np.concatenate(weights), [5, 50, 95])] if weights else None
@@ -519,6 +524,13 @@ class ShaderProblem(Objective):
             out.append(images)
         return out
 
+    def _evaluated_images(self, values, shape, material=None, env_scale=None):
+        """``model_images`` without gradients, evaluated (for host-side statistics)."""
+        with dr.suspend_grad():
+            per_view = self.model_images(values, shape, material, env_scale)
+            dr.eval([images for images in per_view if images is not None])
+        return per_view
+
     def reweigh_by_noise(self, values, shape, material=None, env_scale=None):
         """Weigh each pixel's residual by its inverse noise variance (iteratively reweighted
         least squares, the maximum-likelihood weights for Gaussian noise of varying variance),
@@ -527,16 +539,12 @@ class ShaderProblem(Objective):
         varies ~25x over the sphere, README), averaged over a window of pixels and normalised to
         a median of 1. Views of one image keep their weights. Returns the weights' spread (5th,
         50th, 95th percentile over every lane)."""
-        with dr.suspend_grad():
-            per_view = self.model_images(values, shape, material, env_scale)
-            dr.eval([images for images in per_view if images is not None])
         spread = []
-        for view, images in zip(self.views, per_view):
+        for view, images in zip(self.views, self._evaluated_images(values, shape, material, env_scale)):
             K = len(view.images)
             if images is None or K < 2 or view.prior_weights is None:
                 continue
-            res = np.stack([np.stack([np.array(img[c] - tgt[c], dtype=np.float64) for c in range(3)], -1)
-                            for img, tgt in zip(images, view.targets)])           # K x lanes x 3
+            res = _stacked([img - tgt for img, tgt in zip(images, view.targets)])
             var = ((res - res.mean(0)) ** 2).mean((0, 2)) * K / (K - 1)
             local = _window_mean(var, view.samples.pixels, view.scene.camera)
             local = local / max(float(np.median(local)), 1e-30)
@@ -553,18 +561,14 @@ class ShaderProblem(Objective):
         "noise_rms"} per pixel, image and channel, pooled over the views of two images or more,
         or None without any. One view of 8 lights, material stated (README): 10.6 under hall.exr
         erred 0.45, 41.6 on the same at 2048 spp 0.10, 217 under the sunsky 0.035."""
-        with dr.suspend_grad():
-            per_view = self.model_images(values, shape, material, env_scale)
-            dr.eval([images for images in per_view if images is not None])
         signal = noise = 0.0
         images_dof = noise_dof = 0
-        for view, images in zip(self.views, per_view):
+        for view, images in zip(self.views, self._evaluated_images(values, shape, material, env_scale)):
             K = len(view.images)
             if images is None or K < 2:
                 continue
-            t = np.stack([np.stack([np.array(tg[c], dtype=np.float64) for c in range(3)], -1) for tg in view.targets])
-            m = np.stack([np.stack([np.array(img[c], dtype=np.float64) for c in range(3)], -1) for img in images])
-            r = m - t
+            t = _stacked(view.targets)
+            r = _stacked(images) - t
             total = float(((t - t.mean(0)) ** 2).sum())           # signal + (K - 1) noise variances
             left = float(((r - r.mean(0)) ** 2).sum())            # (K - 1) noise variances
             signal += max(total - left, 0.0)
