@@ -367,3 +367,37 @@ def test_frozen_loss_replays_what_an_unfrozen_evaluation_gives(T):
         assert np.allclose(np.array(gf["x"]), np.array(gp["x"]), rtol=1e-4, atol=1e-6 * np.abs(np.array(gp["x"])).max())
     with pytest.raises(AttributeError, match="fixed once the view is made"):
         problem.views[0].targets = list(problem.views[0].targets)
+
+
+def test_lanes_in_texel_order_change_costs_not_results(T, monkeypatch):
+    """The loss's lanes are ordered by the texel their bilinear footprint starts at, row by row
+    of the height map (so the lookup's backward scatter-adds find a packet's lanes on few
+    texels); every reader goes through ``pixels``, so the loss and its gradient are the frame
+    order's to float precision, noise weights and moving-light readings included."""
+    import bumpfit._fit.shader_problem as sp
+    scene, lights, targets, _ = tiny_problem(T, texels=(8, 16), image=32, lights=4, ks=0.3)
+    noisy = [t + np.random.default_rng(k).normal(0, 0.01, t.shape).astype(np.float32) for k, t in enumerate(targets)]
+    cfg = FitConfig(schedule=((8, 16),), reweigh_at=1)
+    ordered = ShaderProblem(scene, lights, noisy, 0.01, cfg, T)
+    frame_order = sp.view_samples
+    monkeypatch.setattr(sp, "view_samples", lambda *a, **k: frame_order(*a, **{**k, "texels": None}))
+    raster = ShaderProblem(scene, lights, noisy, 0.01, cfg, T)
+    pa, pb = ordered.views[0].samples.pixels, raster.views[0].samples.pixels
+    assert np.all(np.diff(pb) > 0) and not np.all(np.diff(pa) > 0) and set(pa) == set(pb)
+    uv = ordered.views[0].samples.hits.sp.uv
+    row = np.floor(np.array(uv.y) * 8 - 0.5).astype(int)
+    col = np.floor(np.array(uv.x) * 16 - 0.5).astype(int)
+    key = row * 100 + col
+    assert np.all(np.diff(key) >= 0)
+    x = np.random.default_rng(2).normal(size=8 * 16) * 0.3
+    (la, ga), (lb, gb) = ordered.value_and_grad(x, (8, 16)), raster.value_and_grad(x, (8, 16))
+    assert la == pytest.approx(lb, rel=1e-5)
+    assert np.allclose(ga, gb, rtol=1e-4, atol=1e-6 * np.abs(gb).max())
+    values = T.Float(x.astype(np.float32))
+    for p in (ordered, raster):
+        p.reweigh_by_noise(values, (8, 16))
+    wa = np.array(ordered.views[0].weights[1])[np.argsort(pa)]       # back to the frame's order
+    wb = np.array(raster.views[0].weights[1])
+    assert np.allclose(wa, wb, rtol=1e-4) and wb.std() > 0.01
+    snr = [p.moving_light_snr(values, (8, 16))["snr"] for p in (ordered, raster)]
+    assert snr[0] == pytest.approx(snr[1], rel=1e-4)

@@ -99,14 +99,32 @@ def area_corrected(value, neighbours, weight):
     return value + weight * (total - 4.0 * value)
 
 
-def view_samples(scene, T, supersample=1, pixel_mask=None, min_view_cos=0.0, neighbours=False) -> ViewSamples:
+def texel_order(uv, texels):
+    """The order of lanes at lat-long coordinates ``uv`` ((N, 2) numpy) that puts them row by
+    row of the (H, W) texel grid, by the texel at the corner of their bilinear footprint
+    (raster order among equals). The height lookup's backward pass scatter-adds each lane's
+    gradient into its texels in Dr.Jit's packet loop, one pass per distinct texel among a
+    packet's 16 lanes: lanes that share texels side by side make fewer passes. Measured on the
+    bilinear lookup's four scatter-adds alone (README): 137k lanes (512^2) 0.50 -> 0.17 ms,
+    34k (256^2) 0.19 -> 0.09 ms, 8.3k (128^2) 0.070 -> 0.053 ms against the frame's order."""
+    H, W = texels
+    col = np.floor(uv[:, 0] * W - 0.5).astype(np.int64)
+    row = np.floor(uv[:, 1] * H - 0.5).astype(np.int64)
+    return np.lexsort((col, row))
+
+
+def view_samples(scene, T, supersample=1, pixel_mask=None, min_view_cos=0.0, neighbours=False,
+                 texels=None) -> ViewSamples:
     """The loss's lanes of ``scene``'s camera: whole surface pixels, within ``pixel_mask``, and
     seen at n . v >= ``min_view_cos`` on the smooth surface at every sub-sample (grazing views
     are where bump mapping and any BRDF model are least right: a path tracer's Fresnel rim, the
     silhouette). ``neighbours``: also each pixel's four neighbours (the pixel-area correction
-    reads them). The full frame is traced only for its hit mask (and n . v); the lanes' geometry
-    is traced again on the lanes alone: the full frame's, kept while the lanes were gathered
-    from it, set the problem's peak memory (24 floats a sample: 25 MB at 512^2)."""
+    reads them). ``texels``: the (H, W) height map the lanes will look up, to order the pixels
+    by texel (texel_order; None: the frame's raster order); every reader goes through
+    ``pixels``, so the order changes costs, not results. The full frame is traced only for its
+    hit mask (and n . v); the lanes' geometry is traced again on the lanes alone: the full
+    frame's, kept while the lanes were gathered from it, set the problem's peak memory (24
+    floats a sample: 25 MB at 512^2)."""
     camera = scene.camera
     hits = trace(scene, T, supersample)
     whole = whole_pixels(hits, camera, T)
@@ -118,6 +136,9 @@ def view_samples(scene, T, supersample=1, pixel_mask=None, min_view_cos=0.0, nei
         ndv = -np.array(dr.dot(hits.sp.n, hits.d), dtype=np.float64).reshape(-1, n).min(1)
         on_surface &= ndv >= min_view_cos
     pixels = np.flatnonzero(whole.ravel() & on_surface)
+    if texels is not None and pixels.size:
+        uv = np.stack([np.array(c, dtype=np.float64).reshape(-1, n)[pixels, 0] for c in (hits.sp.uv.x, hits.sp.uv.y)], 1)
+        pixels = pixels[texel_order(uv, texels)]
     # one lane per sub-sample, a pixel's n sub-samples side by side (the trace's own order): one
     # shading expression for all of them, averaged by block sums. Unrolled per lane instead, the
     # kernels grew with n^2 and 2 x 2 sub-samples cost 5.6x one (and 52 s to record), not 4x
@@ -282,7 +303,7 @@ class ShaderProblem(Objective):
                 vscene = replace(vscene, environment=scene.environment.with_frame(
                     to_world=np.asarray(rotation, float)[:3, :3]))
             samples = view_samples(vscene, T, cfg.supersample, pixel_mask, cfg.min_view_cos,
-                                   neighbours=cfg.pixel_area == "corrected")
+                                   neighbours=cfg.pixel_area == "corrected", texels=cfg.schedule[-1])
             idx = samples.pixels
             tg = [T.Array3(*(aligned_float(T, targets[k].reshape(-1, 3)[idx, c]) for c in range(3)))
                   for k in images]
