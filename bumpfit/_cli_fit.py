@@ -15,6 +15,7 @@ from ._base.errors import BumpfitError
 ENV_SHARED_WEIGHT = 0.03
 ENV_LOSS = "huber"
 ENV_REWEIGH_FRACTION = 0.25      # of the last stage's Adam iterations, the material known
+EXTEND_AT_SNR = 20.0            # the moving light's signal-to-noise from which a longer fit pays (README)
 
 
 def add_fit_options(p, positive_int, finite_float, iterations):
@@ -64,6 +65,11 @@ def add_fit_options(p, positive_int, finite_float, iterations):
                         "reweighted least squares, for a path tracer's uneven noise; README) (default under an "
                         "environment: a quarter into Adam's iterations, or with the material unknown midway between "
                         "its warm-up and the polish; else 0: off)")
+    p.add_argument("--extend-at-snr", type=finite_float, default=None, metavar="S",
+                   help="at --reweigh-at, a moving light's signal-to-noise of at least S (the fit's own reading, as "
+                        "metrics.json's moving_light) doubles the rest of the fit: Adam's iterations and the polish "
+                        f"(default {EXTEND_AT_SNR:g} for targets under an environment that do not state their "
+                        "material, else 0: off; README)")
     p.add_argument("--noise-from", choices=NOISE_FROM, default=d.noise_from,
                    help="--reweigh-at's noise estimate: 'residuals' (how a view's images spread about their mean: a "
                         "path tracer's environment noise) or 'pixel' (the model's own variance over each pixel's "
@@ -161,6 +167,12 @@ def config_from_args(args, height_shape, normal_model, scheme, material_known=Tr
                                  glossy_kernel=args.env_glossy_kernel))
     if args.reweigh_at is None and environment and cfg.optimizer == "adam" and cfg.backend == "shader":
         cfg = replace(cfg, reweigh_at=env_reweigh_at(cfg, material_known))
+    if args.extend_at_snr is not None:
+        cfg = replace(cfg, extend_at_snr=args.extend_at_snr)
+    elif unknown and environment and cfg.reweigh_at:
+        # one view of 8 lights, roughplastic (README, issue 13): 1200 iterations against 600 paid in
+        # all six fits read at 30-100 and lost in five of six read at 3-9
+        cfg = replace(cfg, extend_at_snr=EXTEND_AT_SNR)
     return cfg.validate()
 
 
@@ -262,6 +274,12 @@ def _summary(metrics, out, written):
         if snr < LOW_SNR:
             print("  note: the height follows the targets' noise here (one view of 8 lights: 0.45 at 10.6, 0.10 "
                   "at 42, README); more views, samples or a brighter moving light pay")
+    if metrics.get("budget"):
+        b = metrics["budget"]
+        read = f"signal-to-noise {fmt(b['snr_at_reweigh'])} at the reweighing"
+        print(f"  budget             {metrics['iterations']} iterations ({read}, " +
+              (f">= {b['extend_at_snr']:g}: doubled from {b['planned_iterations']}" if b["extended"] else
+               f"under {b['extend_at_snr']:g}: as planned; --extend-at-snr sets the bar") + ")")
     if metrics.get("bootstrap"):
         b = metrics["bootstrap"]
         print(f"  bootstrap          the noise alone: height {fmt(b['height_rel_rmse'])}, normals "

@@ -373,7 +373,7 @@ def test_fit_defaults_follow_what_the_targets_state(env_targets, tmp_path):
     quarter into Adam's iterations (material stated) or midway between the material's warm-up
     and the polish (unknown: its shared weight and loss stay 0.1 and L2). No environment: the
     plain defaults. Given options win."""
-    from bumpfit._cli_fit import ENV_SHARED_WEIGHT, config_from_args
+    from bumpfit._cli_fit import ENV_SHARED_WEIGHT, EXTEND_AT_SNR, config_from_args
     from bumpfit._fit.config import FitConfig
     from bumpfit.cli import build_parser
     out = tmp_path / "fit"
@@ -389,8 +389,14 @@ def test_fit_defaults_follow_what_the_targets_state(env_targets, tmp_path):
     unknown = cfg(material_known=False, environment=True, mirror=True)
     # 40 iterations: 24 of L-BFGS polish, Adam's 16 with a warm-up of 8: midway 12
     assert (unknown.shared_weight, unknown.loss, unknown.reweigh_at) == (FitConfig.shared_weight, FitConfig.loss, 12)
+    # the budget doubled from the reweighing on where the moving light reads >= 20: the unknown
+    # material's fits alone (where it was measured)
+    assert (unknown.extend_at_snr, known.extend_at_snr) == (EXTEND_AT_SNR, 0.0)
     plain = cfg(material_known=True, environment=False, mirror=True)
-    assert (plain.shared_weight, plain.loss, plain.reweigh_at) == (FitConfig.shared_weight, FitConfig.loss, 0)
-    args.shared_weight, args.loss, args.reweigh_at = 0.5, "l1", 0
+    assert (plain.shared_weight, plain.loss, plain.reweigh_at, plain.extend_at_snr) == \
+        (FitConfig.shared_weight, FitConfig.loss, 0, 0.0)
+    args.extend_at_snr = 50.0
+    assert cfg(material_known=False, environment=True, mirror=False).extend_at_snr == 50.0
+    args.shared_weight, args.loss, args.reweigh_at, args.extend_at_snr = 0.5, "l1", 0, None
     given = cfg(material_known=True, environment=True, mirror=True)
     assert (given.shared_weight, given.loss, given.reweigh_at) == (0.5, "l1", 0)

@@ -401,3 +401,51 @@ def test_lanes_in_texel_order_change_costs_not_results(T, monkeypatch):
     assert np.allclose(wa, wb, rtol=1e-4) and wb.std() > 0.01
     snr = [p.moving_light_snr(values, (8, 16))["snr"] for p in (ordered, raster)]
     assert snr[0] == pytest.approx(snr[1], rel=1e-4)
+
+
+def test_extend_at_snr_doubles_the_rest_of_a_well_lit_fit_only(T, tmp_path):
+    """cfg.extend_at_snr: the moving light's signal-to-noise read at the reweighing decides the
+    last stage's budget: well above the bar, Adam's iterations and the polish double (the log,
+    the metrics and the progress total follow); with noise 25x larger, under the bar, the fit
+    runs as planned. A run interrupted after the decision resumes with the doubled budget and
+    the weights the reweighing set (both kept by the checkpoint) and reproduces the
+    uninterrupted run."""
+    scene, lights, clean, truth = tiny_problem(T, texels=(8, 16), image=32, lights=4, ks=0.3)
+    cfg = FitConfig(schedule=((8, 16),), iterations=30, reweigh_at=5, extend_at_snr=20.0, checkpoint_every=10)
+    rng = np.random.default_rng(4)
+    runs = {}
+    for s in (0.002, 0.05):
+        targets = [t + s * rng.standard_normal(t.shape) for t in clean]
+        runs[s] = (targets, fit(scene, lights, targets, 0.01, cfg, truth=truth, T=T, progress=False))
+    quiet, loud = runs[0.002][1], runs[0.05][1]
+    assert quiet.metrics["budget"]["extended"] and quiet.metrics["budget"]["snr_at_reweigh"] >= 20.0
+    assert quiet.metrics["iterations"] == 60 and len(quiet.log) == 60
+    assert not loud.metrics["budget"]["extended"] and loud.metrics["budget"]["snr_at_reweigh"] < 20.0
+    assert loud.metrics["iterations"] == 30 and len(loud.log) == 30
+    with pytest.raises(Exception, match="needs --reweigh-at"):
+        replace(cfg, reweigh_at=0).validate()
+
+    import bumpfit._fit.driver as F
+    real, calls = F._save_checkpoint, {"n": 0}
+
+    def save_then_stop(*a, **k):
+        real(*a, **k)
+        calls["n"] += 1
+        if calls["n"] == 3:          # iteration 30: past the reweighing and the planned end
+            raise KeyboardInterrupt
+    ckpt = tmp_path / "checkpoint.npz"
+    F._save_checkpoint = save_then_stop
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            fit(scene, lights, runs[0.002][0], 0.01, cfg, truth=truth, T=T, progress=False, checkpoint=ckpt)
+    finally:
+        F._save_checkpoint = real
+    state = load_checkpoint(ckpt, cfg)
+    assert state["it"] == 30 and state["reweighed"]["budget"]["extended"]
+    assert len(state["reweighed"]["weights"][0]) == 4       # the weights it set, one array an image
+    resumed = fit(scene, lights, runs[0.002][0], 0.01, cfg, truth=truth, T=T, progress=False, checkpoint=ckpt,
+                  resume=True)
+    assert resumed.metrics["iterations"] == 60 and len(resumed.log) == 60
+    # two uninterrupted runs differ by ~1e-7 here (the backward pass's per-thread sums are added
+    # in the order the threads finish); weights estimated again at the resume moved it by 6e-6
+    assert np.allclose(resumed.height, quiet.height, atol=1e-6, rtol=0)

@@ -17,11 +17,20 @@ from .._base.files import read_checkpoint, write_checkpoint
 CHECKPOINT = "checkpoint.npz"
 
 
-def _save_checkpoint(path, cfg, stage, it, variables, adam, log, elapsed, height=None, material=None):
+def _save_checkpoint(path, cfg, stage, it, variables, adam, log, elapsed, height=None, material=None,
+                     reweighed=None):
     """variables/adam: the optimiser's arrays and Adam states by name, mid-stage; or, at a
-    stage boundary, None plus the composed height (and material unknowns) the next stage starts from."""
+    stage boundary, None plus the composed height (and material unknowns) the next stage starts from.
+    reweighed: what the reweighing set, if it has: {"weights": per view None or per image an
+    array, "spread": its percentiles, "budget": the last stage's budget as cfg.extend_at_snr
+    decided it}."""
+    reweighed = reweighed or {}
     payload = {"stage": np.array(stage), "it": np.array(it),
-               "elapsed": np.array(elapsed), "log": np.array(json.dumps(log))}
+               "elapsed": np.array(elapsed), "log": np.array(json.dumps(log)),
+               "reweighed": np.array(json.dumps({k: v for k, v in reweighed.items() if k != "weights"}))}
+    for v, per_image in enumerate(reweighed.get("weights") or []):
+        for k, w in enumerate(per_image or []):
+            payload[f"weights_{v}_{k}"] = np.asarray(w, np.float32)
     for key, value in (variables or {}).items():
         payload[f"var_{key}"] = np.asarray(value, np.float64)
     for key, (t, m, v) in (adam or {}).items():
@@ -42,7 +51,21 @@ def load_checkpoint(path, cfg):
             if k.startswith("adam_") and k.endswith("_t")} or None
     return {"stage": int(data["stage"]), "it": int(data["it"]), "values": variables, "adam": adam,
             "height": data.get("height"), "material": data.get("material"), "log": json.loads(str(data["log"])),
-            "elapsed": float(data["elapsed"])}
+            "elapsed": float(data["elapsed"]), "reweighed": _reweighed(data)}
+
+
+def _reweighed(data):
+    """The reweighing's state in a checkpoint ({} before it, or from a checkpoint without it)."""
+    out = json.loads(str(data["reweighed"])) if "reweighed" in data else {}
+    found = {}
+    for key in data:
+        if key.startswith("weights_"):
+            v, k = (int(x) for x in key.split("_")[1:])
+            found.setdefault(v, {})[k] = data[key]
+    if found:
+        out["weights"] = [[found[v][k] for k in sorted(found[v])] if v in found else None
+                          for v in range(max(found) + 1)]
+    return out
 
 
 def _adam_states(opt):

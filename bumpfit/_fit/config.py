@@ -50,6 +50,10 @@ class FitConfig:
     reweigh_at: int = 0                   # > 0: at this Adam iteration of the last stage, each pixel's residual is
                                           # weighed by its inverse noise variance, estimated from the residuals
                                           # (ShaderProblem.reweigh_by_noise: iteratively reweighted least squares)
+    extend_at_snr: float = 0.0            # > 0 (with reweigh_at): a moving light's signal-to-noise of at least this,
+                                          # read at the reweighing, doubles the last stage's Adam iterations and
+                                          # its polish: well-lit targets pay for a longer fit, noisy ones lose
+                                          # by it (the fit follows their noise further; README)
     noise_from: str = "residuals"         # reweigh_at's noise estimate: "residuals" (how a view's images spread) or
                                           # "pixel" (the model's variance over a pixel's sub-samples: the targets'
                                           # antialiasing noise; ShaderProblem.reweigh_by_pixel_variance)
@@ -111,6 +115,8 @@ class FitConfig:
             raise BumpfitError(f"--reweigh-at must lie in [0, the last stage's Adam iterations), got {self.reweigh_at}")
         if self.reweigh_at and (self.backend != "shader" or self.optimizer != "adam"):
             raise BumpfitError("--reweigh-at is implemented for the shader backend with --optimizer adam")
+        if not self.extend_at_snr >= 0.0 or (self.extend_at_snr and not self.reweigh_at):
+            raise BumpfitError(f"--extend-at-snr must be >= 0 and needs --reweigh-at, got {self.extend_at_snr}")
         if self.noise_from not in NOISE_FROM:
             raise BumpfitError(f"--noise-from must be one of {', '.join(NOISE_FROM)}, got {self.noise_from!r}")
         if self.noise_from == "pixel" and not self.reweigh_at:

@@ -83,8 +83,16 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
     if resume:
         state = load_checkpoint(checkpoint, cfg)
     log = state["log"]
+    # cfg.reweigh_at: what the reweighing set (weights, their spread, with cfg.extend_at_snr the
+    # last stage's budget), kept by checkpoints so that a resumed fit goes on with it
+    restored = dict(state.get("reweighed") or {})
+    budget = dict(restored.get("budget") or {})
+    reweigh_state = {}
+    stage_total = list(stage_iters)
+    if budget.get("extended"):
+        stage_total[-1] += stage_iters[-1]
     done = sum(stage_iters[:state["stage"]]) + state["it"]
-    bar = tqdm(total=cfg.iterations, initial=done, disable=not progress, desc="fit", unit="it",
+    bar = tqdm(total=sum(stage_total), initial=done, disable=not progress, desc="fit", unit="it",
                dynamic_ncols=True, leave=True)
     t_start = time.perf_counter() - state["elapsed"]
     # optimiser variables mid-stage (by name); composed height (D units) and material unknowns
@@ -119,7 +127,7 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                 only when metrics are due."""
                 row = {"stage": s, "iteration": sum(stage_iters[:s]) + it + 1, "resolution": f"{shape[0]}x{shape[1]}",
                        "seconds": time.perf_counter() - t_start, "loss": loss}
-                if truth_s is not None and ((it + 1) % 10 == 0 or it + 1 == stage_iters[s]):
+                if truth_s is not None and ((it + 1) % 10 == 0 or it + 1 == stage_total[s]):
                     row.update(height_metrics(height_of().reshape(shape) * height_scale, truth_s, scored))
                 log.append(row)
                 bar.set_postfix(res=row["resolution"], loss=f"{loss:.3e}", refresh=False)
@@ -127,7 +135,8 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
 
             def save(it, vals, adam):
                 if checkpoint:
-                    _save_checkpoint(checkpoint, cfg, s, it, vals, adam, log, time.perf_counter() - t_start)
+                    _save_checkpoint(checkpoint, cfg, s, it, vals, adam, log, time.perf_counter() - t_start,
+                                     reweighed=reweigh_state)
 
             def objective(v, context):
                 problem, param, mparam = context
@@ -139,12 +148,38 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                 # the material alone for at most half of Adam's share: the height moves with it after
                 adam_iters, warmup = cfg.adam_share(s)
                 polish = stage_iters[s] - adam_iters
+                if resuming and budget.get("extended"):
+                    adam_iters, polish = budget["adam"], budget["polish"]
                 def reweigh(v):
-                    """The loss's weights from the noise the current fit leaves (IRLS)."""
+                    """The loss's weights from the noise the current fit leaves (IRLS); with
+                    cfg.extend_at_snr, the rest of the fit doubled where the moving light's
+                    signal-to-noise, read here, is at least that. Returns Adam's new end, or None."""
+                    nonlocal adam_iters, polish
+                    if restored.get("weights") is not None:     # a resume past it: the weights it set
+                        problem.restore_noise_weights(restored["weights"])
+                        reweighed["weights_p5_p50_p95"] = restored.get("spread")
+                        reweigh_state.update(restored, budget=budget)
+                        return None
                     material = mparam.material(v["m"]) if "m" in v else None
                     env_scale = mparam.env_scale(v["m"]) if "m" in v else None
                     how = problem.reweigh_by_pixel_variance if cfg.noise_from == "pixel" else problem.reweigh_by_noise
-                    reweighed["weights_p5_p50_p95"] = how(param.compose(v["x"]), shape, material, env_scale)
+                    compose = param.compose(v["x"])
+                    reweighed["weights_p5_p50_p95"] = how(compose, shape, material, env_scale)
+                    reweigh_state.update(weights=problem.noise_weights(), spread=reweighed["weights_p5_p50_p95"],
+                                         budget=budget)
+                    if not cfg.extend_at_snr:
+                        return None
+                    snr = problem.moving_light_snr(compose, shape, material, env_scale)
+                    budget.update(decided=True, snr=snr["snr"] if snr else None, extended=False)
+                    if not (snr and snr["snr"] is not None and snr["snr"] >= cfg.extend_at_snr):
+                        return None
+                    extra = adam_iters + polish
+                    adam_iters, polish = 2 * adam_iters, 2 * polish
+                    budget.update(extended=True, adam=adam_iters, polish=polish)
+                    stage_total[s] += extra
+                    bar.total += extra
+                    bar.refresh()
+                    return adam_iters
                 last = s + 1 == len(cfg.schedule)
                 if start_it < adam_iters:
                     variables = _run_adam(grads, param, cfg, variables, start_it, adam_iters,
@@ -184,7 +219,7 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
     # texel's slope is ill-defined): texels beyond cfg.polar_cap_deg of latitude are fitted like
     # the rest but scored apart, so that "observed" means the part of the map the fit can stand by
     seen = mask
-    metrics = {"final_loss": log[-1]["loss"] if log else None, "iterations": cfg.iterations,
+    metrics = {"final_loss": log[-1]["loss"] if log else None, "iterations": sum(stage_total),
                "seconds": time.perf_counter() - t_start, "optimizer": cfg.optimizer, "backend": cfg.backend,
                "observed_fraction": float(scored.mean()), "normal_model": cfg.normal_model, "scheme": cfg.scheme,
                "resolution": f"{shape[0]}x{shape[1]}", "levels": cfg.levels, "shared_weight": cfg.shared_weight, "loss": cfg.loss,
@@ -196,6 +231,9 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
         metrics["moving_light"] = snr
     if reweighed:
         metrics["noise_weights"] = {"at_iteration": cfg.reweigh_at, "from": cfg.noise_from, **reweighed}
+    if budget.get("decided"):
+        metrics["budget"] = {"extend_at_snr": cfg.extend_at_snr, "snr_at_reweigh": budget.get("snr"),
+                             "extended": bool(budget.get("extended")), "planned_iterations": cfg.iterations}
     if cfg.fit_albedo == "constant":
         metrics["fitted_albedo"] = material_values["albedo"].tolist()
     if truth is not None:
@@ -241,8 +279,8 @@ def _run_adam(grads, param, cfg, variables, start_it, n_iters, adam, record, sav
     is a :func:`gradient_function`. For the first ``warmup`` iterations only the material moves:
     from a grey start, the first steps' residual is the material's, and a height free to move
     then bends the normals to explain it, and keeps the bend (measured: README). ``reweigh``
-    (values -> None) is called at iteration cfg.reweigh_at, or at a resume past it (the weights
-    are not checkpointed: they are estimated again from the resumed state)."""
+    (values -> None, or a new end for Adam: cfg.extend_at_snr) is called at iteration
+    cfg.reweigh_at, or at a resume past it (then it sets the weights the checkpoint kept)."""
     from drjit.opt import Adam
     opt = Adam(lr=cfg.lr)
     for key, value in variables.items():
@@ -264,7 +302,7 @@ def _run_adam(grads, param, cfg, variables, start_it, n_iters, adam, record, sav
             values = {k: dr.detach(opt[k]) for k in variables}
             dr.make_opaque(values)          # evaluated, so a frozen loss sees the same layout every time
             if reweigh is not None and (it == cfg.reweigh_at or (it == start_it and it > cfg.reweigh_at)):
-                reweigh(values)
+                n_iters = reweigh(values) or n_iters
             loss, g = grads(values)
             for k in variables:
                 dr.set_grad(opt[k], g[k])

@@ -603,6 +603,20 @@ class ShaderProblem(Objective):
         return {"snr": float(signal_rms / noise_rms) if noise_rms > 0 else None,
                 "signal_rms": float(signal_rms), "noise_rms": float(noise_rms)}
 
+    def noise_weights(self):
+        """Per view, the loss weights reweighing set (numpy, one per lane and image), or None
+        where it set none: what a checkpoint keeps, so that a resumed fit goes on with the
+        weights the interrupted one had (estimated again, they would differ)."""
+        return [[np.array(w, dtype=np.float32) for w in v.weights] if v.prior_weights is not None and
+                v.weights is not None else None for v in self.views]
+
+    def restore_noise_weights(self, saved):
+        """Set the weights ``noise_weights`` returned (a checkpoint's)."""
+        for view, ws in zip(self.views, saved):
+            if ws is not None:
+                view.weights = [aligned_float(self.T, w) for w in ws]
+                dr.make_opaque(view.weights)
+
     def _set_noise_weights(self, view, per_image):
         """The view's loss weights: each image's weights before reweighing times its noise weights
         (one per lane), opaque so that the frozen loss reads them as inputs."""
