@@ -88,9 +88,9 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
     restored = dict(state.get("reweighed") or {})
     budget = dict(restored.get("budget") or {})
     reweigh_state = {}
-    stage_total = list(stage_iters)
+    stage_total = list(stage_iters)     # the iterations each stage runs: the last one's as decided
     if budget.get("extended"):
-        stage_total[-1] += stage_iters[-1]
+        stage_total[-1] = budget["adam"] + budget["polish"]
     done = sum(stage_iters[:state["stage"]]) + state["it"]
     bar = tqdm(total=sum(stage_total), initial=done, disable=not progress, desc="fit", unit="it",
                dynamic_ncols=True, leave=True)
@@ -173,11 +173,10 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                     budget.update(decided=True, snr=snr["snr"] if snr else None, extended=False)
                     if not (snr and snr["snr"] is not None and snr["snr"] >= cfg.extend_at_snr):
                         return None
-                    extra = adam_iters + polish
                     adam_iters, polish = 2 * adam_iters, 2 * polish
                     budget.update(extended=True, adam=adam_iters, polish=polish)
-                    stage_total[s] += extra
-                    bar.total += extra
+                    stage_total[s] = adam_iters + polish
+                    bar.total = sum(stage_total)
                     bar.refresh()
                     return adam_iters
                 last = s + 1 == len(cfg.schedule)
