@@ -16,6 +16,7 @@ ENV_SHARED_WEIGHT = 0.03
 ENV_LOSS = "huber"
 ENV_REWEIGH_FRACTION = 0.25      # of the last stage's Adam iterations, the material known
 EXTEND_AT_SNR = 20.0            # the moving light's signal-to-noise from which a longer fit pays (README)
+HEIGHT_PRIOR = 0.5              # under an environment: the height prior at half its Bayes weight per term (README)
 
 
 def add_fit_options(p, positive_int, finite_float, iterations):
@@ -70,6 +71,12 @@ def add_fit_options(p, positive_int, finite_float, iterations):
                         "metrics.json's moving_light) doubles the rest of the fit: Adam's iterations and the polish "
                         f"(default {EXTEND_AT_SNR:g} for targets under an environment that do not state their "
                         "material, else 0: off; README)")
+    p.add_argument("--height-prior", type=finite_float, default=None, metavar="F",
+                   help="from --reweigh-at on, a zero-mean Gaussian prior on the height and on its slopes, each F "
+                        "times its Bayes weight (the noise the reweighing measures over the fitted height's own spread): "
+                        "shading reads slopes, so noise piles up in the height's long wavelengths (default "
+                        f"{HEIGHT_PRIOR:g} under an "
+                        "environment with --reweigh-at, else 0: off; README)")
     p.add_argument("--noise-from", choices=NOISE_FROM, default=d.noise_from,
                    help="--reweigh-at's noise estimate: 'residuals' (how a view's images spread about their mean: a "
                         "path tracer's environment noise) or 'pixel' (the model's own variance over each pixel's "
@@ -173,6 +180,12 @@ def config_from_args(args, height_shape, normal_model, scheme, material_known=Tr
         # one view of 8 lights, roughplastic (README, issue 13): 1200 iterations against 600 paid in
         # all six fits read at 30-100 and lost in five of six read at 3-9
         cfg = replace(cfg, extend_at_snr=EXTEND_AT_SNR)
+    if args.height_prior is not None:
+        cfg = replace(cfg, height_prior=args.height_prior)
+    elif environment and cfg.reweigh_at and cfg.noise_from == "residuals" and cfg.backend == "shader":
+        # one view of 8 lights (README, issues 12 and 13): the height's error halved under hall.exr
+        # and the 10x room, ~15% better under the embedded probe, the sunsky's 0-20% worse
+        cfg = replace(cfg, height_prior=HEIGHT_PRIOR)
     return cfg.validate()
 
 
@@ -272,7 +285,7 @@ def _summary(metrics, out, written):
         print(f"  moving light       signal-to-noise {fmt(snr)} (its spread between a view's targets / what "
               f"the fit leaves of it)")
         if snr < LOW_SNR:
-            print("  note: the height follows the targets' noise here (one view of 8 lights: 0.45 at 10.6, 0.10 "
+            print("  note: the height follows the targets' noise here (one view of 8 lights: 0.41 at 10.6, 0.099 "
                   "at 42, README); more views, samples or a brighter moving light pay")
     if metrics.get("budget"):
         b = metrics["budget"]
@@ -280,6 +293,10 @@ def _summary(metrics, out, written):
         print(f"  budget             {metrics['iterations']} iterations ({read}, " +
               (f">= {b['extend_at_snr']:g}: doubled from {b['planned_iterations']}" if b["extended"] else
                f"under {b['extend_at_snr']:g}: as planned; --extend-at-snr sets the bar") + ")")
+    prior = (metrics.get("noise_weights") or {}).get("height_prior")
+    if prior:
+        print(f"  height prior       weights {fmt(prior['height_weight'])} on the height, {fmt(prior['slope_weight'])} "
+              f"on its slopes (from the noise at the reweighing; --height-prior 0: off)")
     if metrics.get("bootstrap"):
         b = metrics["bootstrap"]
         print(f"  bootstrap          the noise alone: height {fmt(b['height_rel_rmse'])}, normals "

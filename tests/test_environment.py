@@ -373,7 +373,7 @@ def test_fit_defaults_follow_what_the_targets_state(env_targets, tmp_path):
     quarter into Adam's iterations (material stated) or midway between the material's warm-up
     and the polish (unknown: its shared weight and loss stay 0.1 and L2). No environment: the
     plain defaults. Given options win."""
-    from bumpfit._cli_fit import ENV_SHARED_WEIGHT, EXTEND_AT_SNR, config_from_args
+    from bumpfit._cli_fit import ENV_SHARED_WEIGHT, EXTEND_AT_SNR, HEIGHT_PRIOR, config_from_args
     from bumpfit._fit.config import FitConfig
     from bumpfit.cli import build_parser
     out = tmp_path / "fit"
@@ -381,6 +381,7 @@ def test_fit_defaults_follow_what_the_targets_state(env_targets, tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     assert m["shared_weight"] == ENV_SHARED_WEIGHT and m["loss"] == "huber"          # kr 0, material stated
     assert m["noise_weights"]["at_iteration"] == 2 and m["noise_weights"]["from"] == "residuals"
+    assert "height_prior" in m["noise_weights"]      # the height prior on (None: these targets have no noise)
     args = build_parser().parse_args(["fit", "--targets", "t", "--out", "o", "--iterations", "40"])
     cfg = lambda **kw: config_from_args(args, (8, 16), "tangent", "bicubic", **kw)
     assert cfg(material_known=True, environment=True, mirror=True).shared_weight == 0.0
@@ -392,11 +393,15 @@ def test_fit_defaults_follow_what_the_targets_state(env_targets, tmp_path):
     # the budget doubled from the reweighing on where the moving light reads >= 20: the unknown
     # material's fits alone (where it was measured)
     assert (unknown.extend_at_snr, known.extend_at_snr) == (EXTEND_AT_SNR, 0.0)
+    # the height prior wherever the noise weights are (under an environment, either material)
+    assert (unknown.height_prior, known.height_prior) == (HEIGHT_PRIOR, HEIGHT_PRIOR)
     plain = cfg(material_known=True, environment=False, mirror=True)
-    assert (plain.shared_weight, plain.loss, plain.reweigh_at, plain.extend_at_snr) == \
-        (FitConfig.shared_weight, FitConfig.loss, 0, 0.0)
+    assert (plain.shared_weight, plain.loss, plain.reweigh_at, plain.extend_at_snr, plain.height_prior) == \
+        (FitConfig.shared_weight, FitConfig.loss, 0, 0.0, 0.0)
     args.extend_at_snr = 50.0
     assert cfg(material_known=False, environment=True, mirror=False).extend_at_snr == 50.0
     args.shared_weight, args.loss, args.reweigh_at, args.extend_at_snr = 0.5, "l1", 0, None
     given = cfg(material_known=True, environment=True, mirror=True)
-    assert (given.shared_weight, given.loss, given.reweigh_at) == (0.5, "l1", 0)
+    assert (given.shared_weight, given.loss, given.reweigh_at, given.height_prior) == (0.5, "l1", 0, 0.0)
+    args.reweigh_at, args.height_prior = None, 0.0
+    assert cfg(material_known=False, environment=True, mirror=False).height_prior == 0.0

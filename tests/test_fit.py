@@ -449,3 +449,52 @@ def test_extend_at_snr_doubles_the_rest_of_a_well_lit_fit_only(T, tmp_path):
     # two uninterrupted runs differ by ~1e-7 here (the backward pass's per-thread sums are added
     # in the order the threads finish); weights estimated again at the resume moved it by 6e-6
     assert np.allclose(resumed.height, quiet.height, atol=1e-6, rtol=0)
+
+
+def test_height_prior_pins_what_the_noise_leaves_and_survives_a_resume(T, tmp_path):
+    """cfg.height_prior: from the reweighing on, a Gaussian prior on the height and its slopes,
+    weighed by the noise the reweighing measured over the fitted height's own spreads. On noisy
+    targets it takes more than a third off the height's error and the normals' (noise the fit
+    would otherwise follow); its weights are the Bayes weights' formula times the factor; a fit
+    interrupted after the reweighing resumes with the weights the checkpoint kept."""
+    scene, lights, clean, truth = tiny_problem(T, texels=(16, 32), image=48, lights=8, ks=0.3)
+    rng = np.random.default_rng(4)
+    targets = [t + 0.05 * rng.standard_normal(t.shape) for t in clean]
+    cfg = FitConfig(schedule=((16, 32),), iterations=60, reweigh_at=10, checkpoint_every=20)
+    plain = fit(scene, lights, targets, 0.01, cfg, truth=truth, T=T, progress=False)
+    prior_cfg = replace(cfg, height_prior=0.5)
+    pinned = fit(scene, lights, targets, 0.01, prior_cfg, truth=truth, T=T, progress=False)
+    assert "height_prior" not in plain.metrics["noise_weights"]
+    assert pinned.metrics["height_rel_rmse"] < 0.65 * plain.metrics["height_rel_rmse"]
+    assert pinned.metrics["normal_mae_deg"] < 0.65 * plain.metrics["normal_mae_deg"]
+    p = pinned.metrics["noise_weights"]["height_prior"]
+    n = ShaderProblem(scene, lights, targets, 0.01, prior_cfg, T).n_values     # the loss's values
+    unit = 0.5 * p["noise_level"] * 16 * 32 / n                                 # factor c N / n
+    assert p["height_weight"] == pytest.approx(unit / p["height_spread"], rel=1e-12)
+    assert p["slope_weight"] == pytest.approx(unit / p["slope_spread"], rel=1e-12)
+    assert all(np.isfinite(v) and v > 0 for v in p.values())
+    with pytest.raises(Exception, match="--height-prior weighs"):
+        replace(prior_cfg, reweigh_at=0).validate()
+    with pytest.raises(Exception, match="finite number >= 0"):
+        replace(prior_cfg, height_prior=float("nan")).validate()
+
+    import bumpfit._fit.driver as F
+    real, calls = F._save_checkpoint, {"n": 0}
+
+    def save_then_stop(*a, **k):
+        real(*a, **k)
+        calls["n"] += 1
+        if calls["n"] == 2:          # iteration 40: past the reweighing
+            raise KeyboardInterrupt
+    ckpt = tmp_path / "checkpoint.npz"
+    F._save_checkpoint = save_then_stop
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            fit(scene, lights, targets, 0.01, prior_cfg, truth=truth, T=T, progress=False, checkpoint=ckpt)
+    finally:
+        F._save_checkpoint = real
+    assert load_checkpoint(ckpt, prior_cfg)["reweighed"]["height_prior"] == p
+    resumed = fit(scene, lights, targets, 0.01, prior_cfg, truth=truth, T=T, progress=False, checkpoint=ckpt,
+                  resume=True)
+    assert resumed.metrics["noise_weights"]["height_prior"] == p
+    assert np.allclose(resumed.height, pinned.height, atol=1e-6, rtol=0)

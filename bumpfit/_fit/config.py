@@ -54,6 +54,10 @@ class FitConfig:
                                           # read at the reweighing, doubles the last stage's Adam iterations and
                                           # its polish: well-lit targets pay for a longer fit, noisy ones lose
                                           # by it (the fit follows their noise further; README)
+    height_prior: float = 0.0             # > 0 (with reweigh_at): from the reweighing on, a zero-mean Gaussian prior
+                                          # on the height, this times its Bayes weight (the noise the reweighing
+                                          # measured over the fitted height's own spread; ShaderProblem.set_height_prior):
+                                          # shading pins slopes, so noise piles up in the height's long wavelengths
     noise_from: str = "residuals"         # reweigh_at's noise estimate: "residuals" (how a view's images spread) or
                                           # "pixel" (the model's variance over a pixel's sub-samples: the targets'
                                           # antialiasing noise; ShaderProblem.reweigh_by_pixel_variance)
@@ -124,6 +128,11 @@ class FitConfig:
                                "(a fifth of the iterations, say)")
         if self.noise_from == "pixel" and self.supersample < 2:
             raise BumpfitError("--noise-from pixel needs sub-samples to measure a pixel's variance: pass --supersample 2 or more")
+        if self.height_prior < 0 or not np.isfinite(self.height_prior):
+            raise BumpfitError(f"--height-prior must be a finite number >= 0, got {self.height_prior}")
+        if self.height_prior and not (self.reweigh_at and self.noise_from == "residuals"):
+            raise BumpfitError("--height-prior weighs the prior by the noise --reweigh-at N measures from the "
+                               "residuals: pass --reweigh-at (and --noise-from residuals), or --height-prior 0")
         if not (self.huber_delta > 0 and np.isfinite(self.huber_delta)):
             raise BumpfitError(f"--huber-delta must be > 0, got {self.huber_delta}")
         if self.levels < 1:

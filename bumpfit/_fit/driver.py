@@ -158,6 +158,9 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                     if restored.get("weights") is not None:     # a resume past it: the weights it set
                         problem.restore_noise_weights(restored["weights"])
                         reweighed["weights_p5_p50_p95"] = restored.get("spread")
+                        if restored.get("height_prior"):
+                            problem.restore_height_prior(restored["height_prior"])
+                            reweighed["height_prior"] = restored["height_prior"]
                         reweigh_state.update(restored, budget=budget)
                         return None
                     material = mparam.material(v["m"]) if "m" in v else None
@@ -165,8 +168,12 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                     how = problem.reweigh_by_pixel_variance if cfg.noise_from == "pixel" else problem.reweigh_by_noise
                     compose = param.compose(v["x"])
                     reweighed["weights_p5_p50_p95"] = how(compose, shape, material, env_scale)
+                    if cfg.height_prior:
+                        prior = problem.set_height_prior(np.array(compose, dtype=np.float64), shape, mask,
+                                                         cfg.height_prior)
+                        reweighed["height_prior"] = prior
                     reweigh_state.update(weights=problem.noise_weights(), spread=reweighed["weights_p5_p50_p95"],
-                                         budget=budget)
+                                         budget=budget, height_prior=reweighed.get("height_prior"))
                     if not cfg.extend_at_snr:
                         return None
                     snr = problem.moving_light_snr(compose, shape, material, env_scale)

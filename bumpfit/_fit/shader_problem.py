@@ -280,7 +280,7 @@ class ShaderProblem(Objective):
     rays are traced once; the cost is one kernel per view, linear in the number of images."""
 
     freezable = True
-    DRJIT_STRUCT = {"views": list}
+    DRJIT_STRUCT = {"views": list, "prior_weights": object}
 
     def __init__(self, scene, lights, targets, height_scale, cfg: FitConfig, T, pixel_mask=None, cameras=None,
                  env_rotations=None):
@@ -328,6 +328,10 @@ class ShaderProblem(Objective):
                                    device_lights=[device_light(light, T) for light in vlights], targets=tg,
                                    weights=weights, prior_weights=[np.array(w, dtype=np.float64) for w in weights]
                                    if cfg.reweigh_at else None))
+        # cfg.height_prior: the prior's weights on the height and on its slopes, 0 until
+        # set_height_prior (opaque: a frozen loss reads them as inputs)
+        self.prior_weights = dr.opaque(T.Array2, 0.0)
+        self.noise_level = None         # reweigh_by_noise: the weighted residual's noise variance per value
         # normalised as before compaction: per whole pixel (surface or background), image and channel
         self.n_values = max(sum(float(v.samples.whole_pixels) * len(v.images) for v in self.views), 1.0) * 3
         # Huber's knee in radiance: relative to the targets' mean over the loss's lanes, so that
@@ -560,7 +564,7 @@ class ShaderProblem(Objective):
         varies ~25x over the sphere, README), averaged over a window of pixels and normalised to
         a median of 1. Views of one image keep their weights. Returns the weights' spread (5th,
         50th, 95th percentile over every lane)."""
-        spread = []
+        spread, weighted_var = [], []
         for view, images in zip(self.views, self._evaluated_images(values, shape, material, env_scale)):
             K = len(view.images)
             if images is None or K < 2 or view.prior_weights is None:
@@ -572,7 +576,43 @@ class ShaderProblem(Objective):
             w = np.clip(1.0 / np.maximum(local, 1e-30), 1.0 / NOISE_WEIGHT_CLIP, NOISE_WEIGHT_CLIP)
             self._set_noise_weights(view, [w] * len(view.prior_weights))
             spread.append(w)
+            weighted_var.append(np.repeat(w * var, K))
+        # what one value of the weighted loss carries of noise (the loss's unit of variance)
+        self.noise_level = float(np.mean(np.concatenate(weighted_var))) if weighted_var else None
         return _weight_spread(spread)
+
+    def set_height_prior(self, values, shape, observed, factor):
+        """Turn on cfg.height_prior: a zero-mean Gaussian prior on the height D (D units; ``values``
+        the current fit, centred on the observed texels as the pyramid composes it) whose
+        precision is a I + b L (L the texel differences' Laplacian): one term on the height, one
+        on its slopes. The loss is the weighted squared residual per value, so with c the noise
+        variance per value that reweigh_by_noise measured, n the loss's values and N the texels,
+        a prior of variance s^2 per texel adds c N / (n s^2) x mean(D^2) and one of variance g^2
+        per texel difference c N / (n g^2) x mean(dD_u^2 + dD_v^2); each weight is ``factor``
+        times that. s^2 and g^2 are the fitted height's own spreads over the observed texels
+        now (under noise over-estimates: weaker priors than the truth's would be). Why both:
+        shading reads slopes, so the noise piles up in the long wavelengths, which the first
+        term pins; the second keeps the short ones from following the noise (README). Returns
+        {"height_weight", "slope_weight", "noise_level", "height_spread", "slope_spread"}, or
+        None without a noise reading or a spread."""
+        if not self.noise_level or not observed.any():
+            return None
+        d = np.asarray(values, np.float64).reshape(shape)
+        du, dv = self.height_field(self.T.Float(d.ravel()), shape).derivative_buffers("backward")
+        slopes = (np.array(du, np.float64) ** 2 + np.array(dv, np.float64) ** 2).reshape(shape)
+        height_spread = float(np.mean(d[observed] ** 2))
+        slope_spread = float(np.mean(slopes[observed]) / 2)         # per difference, u or v
+        if not (height_spread > 0 and slope_spread > 0):
+            return None
+        unit = factor * self.noise_level * d.size / self.n_values
+        out = {"height_weight": unit / height_spread, "slope_weight": unit / slope_spread,
+               "noise_level": self.noise_level, "height_spread": height_spread, "slope_spread": slope_spread}
+        self.restore_height_prior(out)
+        return out
+
+    def restore_height_prior(self, prior):
+        """Set the prior's weights (set_height_prior's, or a checkpoint's copy of them)."""
+        self.prior_weights = dr.opaque(self.T.Array2, (float(prior["height_weight"]), float(prior["slope_weight"])))
 
     def moving_light_snr(self, values, shape, material=None, env_scale=None):
         """What the moving light gives the fit against the targets' noise, at the fit: a view's
@@ -581,7 +621,8 @@ class ShaderProblem(Objective):
         model misses of the light). Returns {"snr": signal rms / noise rms, "signal_rms",
         "noise_rms"} per pixel, image and channel, pooled over the views of two images or more,
         or None without any. One view of 8 lights, material stated (README): 10.6 under hall.exr
-        erred 0.45, 41.6 on the same at 2048 spp 0.10, 217 under the sunsky 0.035."""
+        erred 0.45, 41.6 on the same at 2048 spp 0.10, 217 under the sunsky 0.035 (with the
+        height prior 0.41, 0.099, 0.035)."""
         signal = noise = 0.0
         images_dof = noise_dof = 0
         for view, images in zip(self.views, self._evaluated_images(values, shape, material, env_scale)):
@@ -624,8 +665,8 @@ class ShaderProblem(Objective):
         dr.make_opaque(view.weights)
 
     def loss(self, values, shape, material=None, env_scale=None):
-        """The image loss over every view plus the smoothness prior. With a constant albedo to
-        recover (cfg.fit_albedo == "constant"), it is eliminated in closed form each evaluation
+        """The image loss over every view plus the priors (smoothness, cfg.height_prior's). With a
+        constant albedo to recover (cfg.fit_albedo == "constant"), it is eliminated in closed form each evaluation
         (variable projection): joint descent on it and the height was slow, the albedo's error
         bending the normals for hundreds of iterations (measured: README)."""
         cfg = self.cfg
@@ -648,9 +689,12 @@ class ShaderProblem(Objective):
         if isinstance(data, float):        # no lane at all: still a Dr.Jit value of the unknowns
             data = 0.0 * dr.mean(values)
         data = data / self.n_values
-        if cfg.smoothness:
+        if cfg.smoothness or cfg.height_prior:
             du, dv = self.height_field(values, shape).derivative_buffers("backward")
-            data += cfg.smoothness * dr.mean(du * du + dv * dv)
+            slopes = dr.mean(du * du + dv * dv)
+            data += cfg.smoothness * slopes
+        if cfg.height_prior:
+            data += self.prior_weights[0] * dr.mean(values * values) + self.prior_weights[1] * slopes
         return data
 
     def to_numpy(self, image):
