@@ -27,6 +27,25 @@ def tiny_problem(T, surface=None, texels=(16, 32), image=48, lights=8, ks=0.0):
     return replace(scene, height=None), ls, targets, D * 0.01
 
 
+def fit_interrupted(stop_after, *args, **kwargs):
+    """fit(*args, **kwargs) stopped by a KeyboardInterrupt right after it wrote its
+    ``stop_after``-th checkpoint (what a user's Ctrl-C leaves behind)."""
+    import bumpfit._fit.driver as F
+    real, calls = F._save_checkpoint, {"n": 0}
+
+    def save_then_stop(*a, **k):
+        real(*a, **k)
+        calls["n"] += 1
+        if calls["n"] == stop_after:
+            raise KeyboardInterrupt
+    F._save_checkpoint = save_then_stop
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            fit(*args, **kwargs)
+    finally:
+        F._save_checkpoint = real
+
+
 def test_bridge_value_and_gradient_match_drjit(T):
     import jax
     import jax.numpy as jnp
@@ -105,25 +124,8 @@ def test_resume_reproduces_the_uninterrupted_run(T, tmp_path):
     cfg = FitConfig(iterations=60, schedule=((8, 16), (16, 32)), levels=2, checkpoint_every=10)
     full = fit(scene, lights, targets, 0.01, cfg, truth=truth, T=T, progress=False)
     ckpt = tmp_path / "checkpoint.npz"
-
-    class Stop(Exception):
-        pass
-    # interrupt inside the second stage by making the checkpoint writer raise after it wrote
-    import bumpfit._fit.driver as F
-    real = F._save_checkpoint
-    calls = {"n": 0}
-
-    def save_then_stop(*a, **k):
-        real(*a, **k)
-        calls["n"] += 1
-        if calls["n"] == 4:          # stage 1: 10, 20, boundary; stage 2: 10 -> stop
-            raise KeyboardInterrupt
-    F._save_checkpoint = save_then_stop
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            fit(scene, lights, targets, 0.01, cfg, truth=truth, T=T, progress=False, checkpoint=ckpt)
-    finally:
-        F._save_checkpoint = real
+    # inside the second stage: stage 1 writes at 10, 20 and its boundary; stage 2 at 10 -> stop
+    fit_interrupted(4, scene, lights, targets, 0.01, cfg, truth=truth, T=T, progress=False, checkpoint=ckpt)
     state = load_checkpoint(ckpt, cfg)
     assert state["stage"] == 1 and state["it"] == 10
     resumed = fit(scene, lights, targets, 0.01, cfg, truth=truth, T=T, progress=False, checkpoint=ckpt, resume=True)
@@ -425,21 +427,9 @@ def test_extend_at_snr_doubles_the_rest_of_a_well_lit_fit_only(T, tmp_path):
     with pytest.raises(Exception, match="needs --reweigh-at"):
         replace(cfg, reweigh_at=0).validate()
 
-    import bumpfit._fit.driver as F
-    real, calls = F._save_checkpoint, {"n": 0}
-
-    def save_then_stop(*a, **k):
-        real(*a, **k)
-        calls["n"] += 1
-        if calls["n"] == 3:          # iteration 30: past the reweighing and the planned end
-            raise KeyboardInterrupt
     ckpt = tmp_path / "checkpoint.npz"
-    F._save_checkpoint = save_then_stop
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            fit(scene, lights, runs[0.002][0], 0.01, cfg, truth=truth, T=T, progress=False, checkpoint=ckpt)
-    finally:
-        F._save_checkpoint = real
+    # iteration 30: past the reweighing and the planned end
+    fit_interrupted(3, scene, lights, runs[0.002][0], 0.01, cfg, truth=truth, T=T, progress=False, checkpoint=ckpt)
     state = load_checkpoint(ckpt, cfg)
     assert state["it"] == 30 and state["reweighed"]["budget"]["extended"]
     assert len(state["reweighed"]["weights"][0]) == 4       # the weights it set, one array an image
@@ -478,23 +468,13 @@ def test_height_prior_pins_what_the_noise_leaves_and_survives_a_resume(T, tmp_pa
     with pytest.raises(Exception, match="finite number >= 0"):
         replace(prior_cfg, height_prior=float("nan")).validate()
 
-    import bumpfit._fit.driver as F
-    real, calls = F._save_checkpoint, {"n": 0}
-
-    def save_then_stop(*a, **k):
-        real(*a, **k)
-        calls["n"] += 1
-        if calls["n"] == 2:          # iteration 40: past the reweighing
-            raise KeyboardInterrupt
     ckpt = tmp_path / "checkpoint.npz"
-    F._save_checkpoint = save_then_stop
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            fit(scene, lights, targets, 0.01, prior_cfg, truth=truth, T=T, progress=False, checkpoint=ckpt)
-    finally:
-        F._save_checkpoint = real
-    assert load_checkpoint(ckpt, prior_cfg)["reweighed"]["height_prior"] == p
+    # iteration 40: past the reweighing
+    fit_interrupted(2, scene, lights, targets, 0.01, prior_cfg, truth=truth, T=T, progress=False, checkpoint=ckpt)
+    kept = load_checkpoint(ckpt, prior_cfg)["reweighed"]["height_prior"]
+    # (a run's weights match another's to the backward pass's summation order, ~1e-7)
+    assert kept == pytest.approx(p, rel=1e-4)
     resumed = fit(scene, lights, targets, 0.01, prior_cfg, truth=truth, T=T, progress=False, checkpoint=ckpt,
                   resume=True)
-    assert resumed.metrics["noise_weights"]["height_prior"] == p
+    assert resumed.metrics["noise_weights"]["height_prior"] == kept       # read back, not estimated again
     assert np.allclose(resumed.height, pinned.height, atol=1e-6, rtol=0)
