@@ -458,11 +458,20 @@ def test_height_prior_pins_what_the_noise_leaves_and_survives_a_resume(T, tmp_pa
     assert pinned.metrics["height_rel_rmse"] < 0.65 * plain.metrics["height_rel_rmse"]
     assert pinned.metrics["normal_mae_deg"] < 0.65 * plain.metrics["normal_mae_deg"]
     p = pinned.metrics["noise_weights"]["height_prior"]
-    n = ShaderProblem(scene, lights, targets, 0.01, prior_cfg, T).n_values     # the loss's values
-    unit = 0.5 * p["noise_level"] * 16 * 32 / n                                 # factor c N / n
+    problem = ShaderProblem(scene, lights, targets, 0.01, prior_cfg, T)
+    unit = 0.5 * p["noise_level"] * 16 * 32 / problem.n_values                  # factor c N / n
     assert p["height_weight"] == pytest.approx(unit / p["height_spread"], rel=1e-12)
     assert p["slope_weight"] == pytest.approx(unit / p["slope_spread"], rel=1e-12)
     assert all(np.isfinite(v) and v > 0 for v in p.values())
+    # read off a height that has not grown yet, the prior's variances are floored: not a weight
+    # that would hold it flat (nor an infinite one)
+    from bumpfit._fit.shader_problem import HEIGHT_PRIOR_FLOOR
+    flat = np.zeros(16 * 32)
+    problem.reweigh_by_noise(T.Float(flat), (16, 32))
+    held = problem.set_height_prior(flat, (16, 32), np.ones((16, 32), bool), 0.5)
+    assert held["height_spread"] == held["slope_spread"] == HEIGHT_PRIOR_FLOOR
+    assert np.isfinite(held["height_weight"]) and held["height_weight"] == pytest.approx(
+        0.5 * problem.noise_level * 16 * 32 / problem.n_values / HEIGHT_PRIOR_FLOOR)
     with pytest.raises(Exception, match="--height-prior weighs"):
         replace(prior_cfg, reweigh_at=0).validate()
     with pytest.raises(Exception, match="finite number >= 0"):

@@ -160,6 +160,7 @@ NOISE_WINDOW = 9           # pixels: the noise estimate's window side (9 x 9: ~8
 PIXEL_NOISE_FLOOR = 0.3    # reweigh_by_pixel_variance: the variance its model does not see, times its median
 NOISE_WEIGHT_CLIP = 20.0   # the noise weights' range about their median: a pixel whose spread is ~0 (a
                            # window of few lanes) must not take the loss over
+HEIGHT_PRIOR_FLOOR = 1e-3  # set_height_prior: the least prior variance (D units squared), height and slopes
 
 
 def _window_mean(values, pixels, camera):
@@ -594,16 +595,17 @@ class ShaderProblem(Objective):
         shading reads slopes, so the noise piles up in the long wavelengths, which the first
         term pins; the second keeps the short ones from following the noise (README). Returns
         {"height_weight", "slope_weight", "noise_level", "height_spread", "slope_spread"}, or
-        None without a noise reading or a spread."""
+        None without a noise reading or an observed texel."""
         if not self.noise_level or not observed.any():
             return None
         d = np.asarray(values, np.float64).reshape(shape)
         du, dv = self.height_field(self.T.Float(d.ravel()), shape).derivative_buffers("backward")
         slopes = (np.array(du, np.float64) ** 2 + np.array(dv, np.float64) ** 2).reshape(shape)
-        height_spread = float(np.mean(d[observed] ** 2))
-        slope_spread = float(np.mean(slopes[observed]) / 2)         # per difference, u or v
-        if not (height_spread > 0 and slope_spread > 0):
-            return None
+        # floored: a fit read before its height has grown would get a prior that holds it flat
+        # (the floor, rms 3% of height_scale, is under every spread the twelve cases of README's
+        # table read: 0.009-0.056 for the height, 0.003-0.014 for its texel differences)
+        height_spread = max(float(np.mean(d[observed] ** 2)), HEIGHT_PRIOR_FLOOR)
+        slope_spread = max(float(np.mean(slopes[observed]) / 2), HEIGHT_PRIOR_FLOOR)   # per difference, u or v
         unit = factor * self.noise_level * d.size / self.n_values
         out = {"height_weight": unit / height_spread, "slope_weight": unit / slope_spread,
                "noise_level": self.noise_level, "height_spread": height_spread, "slope_spread": slope_spread}
