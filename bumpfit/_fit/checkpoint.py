@@ -23,7 +23,7 @@ def _save_checkpoint(path, cfg, stage, it, variables, adam, log, elapsed, height
     stage boundary, None plus the composed height (and material unknowns) the next stage starts from.
     reweighed: what the reweighing set, if it has: {"weights": per view None or per image an
     array, "spread": its percentiles, "budget": the last stage's budget as cfg.extend_at_snr
-    decided it, "height_prior": cfg.height_prior's weight as set_height_prior set it}."""
+    decided it, "height_prior": the prior's weights as set_height_prior set them}."""
     reweighed = reweighed or {}
     payload = {"stage": np.array(stage), "it": np.array(it),
                "elapsed": np.array(elapsed), "log": np.array(json.dumps(log)),

@@ -55,9 +55,10 @@ class FitConfig:
                                           # its polish: well-lit targets pay for a longer fit, noisy ones lose
                                           # by it (the fit follows their noise further; README)
     height_prior: float = 0.0             # > 0 (with reweigh_at): from the reweighing on, a zero-mean Gaussian prior
-                                          # on the height, this times its Bayes weight (the noise the reweighing
-                                          # measured over the fitted height's own spread; ShaderProblem.set_height_prior):
-                                          # shading pins slopes, so noise piles up in the height's long wavelengths
+                                          # on the height and its slopes, each this times its Bayes weight (the noise
+                                          # the reweighing measured over the fitted height's own spreads;
+                                          # ShaderProblem.set_height_prior): shading reads slopes, so noise piles
+                                          # up in the height's long wavelengths
     noise_from: str = "residuals"         # reweigh_at's noise estimate: "residuals" (how a view's images spread) or
                                           # "pixel" (the model's variance over a pixel's sub-samples: the targets'
                                           # antialiasing noise; ShaderProblem.reweigh_by_pixel_variance)

@@ -593,7 +593,8 @@ class ShaderProblem(Objective):
         times that. s^2 and g^2 are the fitted height's own spreads over the observed texels
         now (under noise over-estimates: weaker priors than the truth's would be). Why both:
         shading reads slopes, so the noise piles up in the long wavelengths, which the first
-        term pins; the second keeps the short ones from following the noise (README). Returns
+        term pins; the second keeps the short ones from following the noise (README). The
+        weights are L2's; Huber's loss (the material stated) takes them as they are. Returns
         {"height_weight", "slope_weight", "noise_level", "height_spread", "slope_spread"}, or
         None without a noise reading or an observed texel."""
         if not self.noise_level or not observed.any():
@@ -668,9 +669,9 @@ class ShaderProblem(Objective):
 
     def loss(self, values, shape, material=None, env_scale=None):
         """The image loss over every view plus the priors (smoothness, cfg.height_prior's). With a
-        constant albedo to recover (cfg.fit_albedo == "constant"), it is eliminated in closed form each evaluation
-        (variable projection): joint descent on it and the height was slow, the albedo's error
-        bending the normals for hundreds of iterations (measured: README)."""
+        constant albedo to recover (cfg.fit_albedo == "constant"), it is eliminated in closed form
+        each evaluation (variable projection): joint descent on it and the height was slow, the
+        albedo's error bending the normals for hundreds of iterations (measured: README)."""
         cfg = self.cfg
         data = 0.0
         for view, images in zip(self.views, self.model_images(values, shape, material, env_scale)):
