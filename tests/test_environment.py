@@ -405,3 +405,17 @@ def test_fit_defaults_follow_what_the_targets_state(env_targets, tmp_path):
     assert (given.shared_weight, given.loss, given.reweigh_at, given.height_prior) == (0.5, "l1", 0, 0.0)
     args.reweigh_at, args.height_prior = None, 0.0
     assert cfg(material_known=False, environment=True, mirror=False).height_prior == 0.0
+
+
+def test_fit_summary_says_what_the_height_prior_weighed(capsys):
+    """The summary names the height prior's two weights where the fit set it, and nothing
+    where it did not (no prior, or none set: targets without noise)."""
+    from bumpfit._cli_fit import _summary
+    prior = {"height_weight": 2.54e-05, "slope_weight": 1.2e-04, "noise_level": 6.5e-05,
+             "height_spread": 0.0271, "slope_spread": 0.00577}
+    for weights, said in ((prior, True), (None, False)):
+        _summary({"height_rel_rmse": 0.5, "noise_weights": {"at_iteration": 180, "height_prior": weights}}, "o", [])
+        lines = [line for line in capsys.readouterr().out.splitlines() if "height prior" in line]
+        assert bool(lines) == said
+        if said:
+            assert "2.54e-05 on the height" in lines[0] and "0.00012 on its slopes" in lines[0]
