@@ -75,8 +75,7 @@ def add_fit_options(p, positive_int, finite_float, iterations):
                    help="from --reweigh-at on, a zero-mean Gaussian prior on the height and on its slopes, each F "
                         "times its Bayes weight (the noise the reweighing measures over the fitted height's own spread): "
                         "shading reads slopes, so noise piles up in the height's long wavelengths (default "
-                        f"{HEIGHT_PRIOR:g} under an "
-                        "environment with --reweigh-at, else 0: off; README)")
+                        f"{HEIGHT_PRIOR:g} under an environment with --reweigh-at, else 0: off; README)")
     p.add_argument("--noise-from", choices=NOISE_FROM, default=d.noise_from,
                    help="--reweigh-at's noise estimate: 'residuals' (how a view's images spread about their mean: a "
                         "path tracer's environment noise) or 'pixel' (the model's own variance over each pixel's "
@@ -182,7 +181,7 @@ def config_from_args(args, height_shape, normal_model, scheme, material_known=Tr
         cfg = replace(cfg, extend_at_snr=EXTEND_AT_SNR)
     if args.height_prior is not None:
         cfg = replace(cfg, height_prior=args.height_prior)
-    elif environment and cfg.reweigh_at and cfg.noise_from == "residuals" and cfg.backend == "shader":
+    elif environment and cfg.reweigh_at and cfg.noise_from == "residuals":
         # one view of 8 lights (README, issues 12 and 13): the height's error halved under hall.exr
         # and the 10x room, ~15% better under the embedded probe, the sunsky's 0-20% worse
         cfg = replace(cfg, height_prior=HEIGHT_PRIOR)

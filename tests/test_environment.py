@@ -381,7 +381,7 @@ def test_fit_defaults_follow_what_the_targets_state(env_targets, tmp_path):
     m = json.loads((out / "metrics.json").read_text())
     assert m["shared_weight"] == ENV_SHARED_WEIGHT and m["loss"] == "huber"          # kr 0, material stated
     assert m["noise_weights"]["at_iteration"] == 2 and m["noise_weights"]["from"] == "residuals"
-    assert "height_prior" in m["noise_weights"]      # the height prior on (None: these targets have no noise)
+    assert "height_prior" in m["noise_weights"]      # the height prior on (None here: no texel is observed)
     args = build_parser().parse_args(["fit", "--targets", "t", "--out", "o", "--iterations", "40"])
     cfg = lambda **kw: config_from_args(args, (8, 16), "tangent", "bicubic", **kw)
     assert cfg(material_known=True, environment=True, mirror=True).shared_weight == 0.0

@@ -466,8 +466,8 @@ def test_height_prior_pins_what_the_noise_leaves_and_survives_a_resume(T, tmp_pa
     # read off a height that has not grown yet, the prior's variances are floored: not a weight
     # that would hold it flat (nor an infinite one)
     from bumpfit._fit.shader_problem import HEIGHT_PRIOR_FLOOR
-    flat = np.zeros(16 * 32)
-    problem.reweigh_by_noise(T.Float(flat), (16, 32))
+    flat = T.Float(np.zeros(16 * 32))
+    problem.reweigh_by_noise(flat, (16, 32))
     held = problem.set_height_prior(flat, (16, 32), np.ones((16, 32), bool), 0.5)
     assert held["height_spread"] == held["slope_spread"] == HEIGHT_PRIOR_FLOOR
     assert np.isfinite(held["height_weight"]) and held["height_weight"] == pytest.approx(

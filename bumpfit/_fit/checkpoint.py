@@ -22,8 +22,8 @@ def _save_checkpoint(path, cfg, stage, it, variables, adam, log, elapsed, height
     """variables/adam: the optimiser's arrays and Adam states by name, mid-stage; or, at a
     stage boundary, None plus the composed height (and material unknowns) the next stage starts from.
     reweighed: what the reweighing set, if it has: {"weights": per view None or per image an
-    array, "spread": its percentiles, "budget": the last stage's budget as cfg.extend_at_snr
-    decided it, "height_prior": the prior's weights as set_height_prior set them}."""
+    array, "budget": the last stage's budget as cfg.extend_at_snr decided it, and what the
+    metrics report of it: "weights_p5_p50_p95", "height_prior" (set_height_prior's weights)}."""
     reweighed = reweighed or {}
     payload = {"stage": np.array(stage), "it": np.array(it),
                "elapsed": np.array(elapsed), "log": np.array(json.dumps(log)),

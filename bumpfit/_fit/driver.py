@@ -155,12 +155,11 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                     cfg.extend_at_snr, the rest of the fit doubled where the moving light's
                     signal-to-noise, read here, is at least that. Returns Adam's new end, or None."""
                     nonlocal adam_iters, polish
-                    if restored.get("weights") is not None:     # a resume past it: the weights it set
+                    if restored.get("weights") is not None:     # a resume past it: what it set
                         problem.restore_noise_weights(restored["weights"])
-                        reweighed["weights_p5_p50_p95"] = restored.get("spread")
-                        if restored.get("height_prior"):
-                            problem.restore_height_prior(restored["height_prior"])
-                            reweighed["height_prior"] = restored["height_prior"]
+                        reweighed.update({k: v for k, v in restored.items() if k not in ("weights", "budget")})
+                        if reweighed.get("height_prior"):
+                            problem.restore_height_prior(reweighed["height_prior"])
                         reweigh_state.update(restored, budget=budget)
                         return None
                     material = mparam.material(v["m"]) if "m" in v else None
@@ -169,11 +168,9 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                     compose = param.compose(v["x"])
                     reweighed["weights_p5_p50_p95"] = how(compose, shape, material, env_scale)
                     if cfg.height_prior:
-                        prior = problem.set_height_prior(np.array(compose, dtype=np.float64), shape, mask,
-                                                         cfg.height_prior)
-                        reweighed["height_prior"] = prior
-                    reweigh_state.update(weights=problem.noise_weights(), spread=reweighed["weights_p5_p50_p95"],
-                                         budget=budget, height_prior=reweighed.get("height_prior"))
+                        reweighed["height_prior"] = problem.set_height_prior(compose, shape, mask, cfg.height_prior)
+                    # what a checkpoint keeps: the metrics' part of it, the weights and the budget
+                    reweigh_state.update(reweighed, weights=problem.noise_weights(), budget=budget)
                     if not cfg.extend_at_snr:
                         return None
                     snr = problem.moving_light_snr(compose, shape, material, env_scale)

@@ -565,7 +565,7 @@ class ShaderProblem(Objective):
         varies ~25x over the sphere, README), averaged over a window of pixels and normalised to
         a median of 1. Views of one image keep their weights. Returns the weights' spread (5th,
         50th, 95th percentile over every lane)."""
-        spread, weighted_var = [], []
+        spread, noise_sum, noise_count = [], 0.0, 0
         for view, images in zip(self.views, self._evaluated_images(values, shape, material, env_scale)):
             K = len(view.images)
             if images is None or K < 2 or view.prior_weights is None:
@@ -577,9 +577,9 @@ class ShaderProblem(Objective):
             w = np.clip(1.0 / np.maximum(local, 1e-30), 1.0 / NOISE_WEIGHT_CLIP, NOISE_WEIGHT_CLIP)
             self._set_noise_weights(view, [w] * len(view.prior_weights))
             spread.append(w)
-            weighted_var.append(np.repeat(w * var, K))
+            noise_sum, noise_count = noise_sum + K * float(np.sum(w * var)), noise_count + K * w.size
         # what one value of the weighted loss carries of noise (the loss's unit of variance)
-        self.noise_level = float(np.mean(np.concatenate(weighted_var))) if weighted_var else None
+        self.noise_level = noise_sum / noise_count if noise_count else None
         return _weight_spread(spread)
 
     def set_height_prior(self, values, shape, observed, factor):
@@ -599,8 +599,8 @@ class ShaderProblem(Objective):
         None without a noise reading or an observed texel."""
         if not self.noise_level or not observed.any():
             return None
-        d = np.asarray(values, np.float64).reshape(shape)
-        du, dv = self.height_field(self.T.Float(d.ravel()), shape).derivative_buffers("backward")
+        d = np.array(values, dtype=np.float64).reshape(shape)
+        du, dv = self.height_field(values, shape).derivative_buffers("backward")
         slopes = (np.array(du, np.float64) ** 2 + np.array(dv, np.float64) ** 2).reshape(shape)
         # floored: a fit read before its height has grown would get a prior that holds it flat
         # (the floor, rms 3% of height_scale, is under every spread the twelve cases of README's
