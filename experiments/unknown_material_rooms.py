@@ -19,13 +19,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 from tqdm import tqdm
+
+from bumpfit._base.files import atomic_path, write_json
 
 REPO = Path(__file__).resolve().parent.parent
 HALL = REPO.parent / "shared" / "data" / "probes" / "hall.exr"
@@ -85,12 +85,6 @@ def fitted(folder: Path, out: Path, options):
     return json.loads((out / "metrics.json").read_text())
 
 
-def write_atomically(path: Path, text: str):
-    with tempfile.NamedTemporaryFile("w", dir=path.parent, delete=False, suffix=".tmp") as f:
-        f.write(text)
-    os.replace(f.name, path)
-
-
 def parse_variant(text):
     name, sep, options = text.partition("=")
     if not sep or not name.strip():
@@ -135,8 +129,9 @@ def main(argv=None):
                      f"{r['normal_mae_deg']:.2f} deg | {r['fitted_ggx_alpha']:.3f} / {r['fitted_ior']:.3f} / "
                      f"{r['fitted_env_scale']:.3f} | {r['iterations']}{snr} | {r['seconds']:.0f} s |")
     table = "\n".join(lines)
-    write_atomically(args.out / "table.md", table + "\n")
-    write_atomically(args.out / "results.json", json.dumps(rows, indent=1))
+    with atomic_path(args.out / "table.md") as tmp:
+        Path(tmp).write_text(table + "\n")
+    write_json(args.out / "results.json", rows)
     print(table)
     print(f"wrote {args.out / 'table.md'} and results.json")
 
