@@ -5,6 +5,8 @@ through scene files, target manifests and the command line."""
 import json
 import math
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -275,6 +277,18 @@ def test_version_one_manifest_still_loads(env_targets, tmp_path):
     del m["scene"]["environment"]
     (folder / "manifest.json").write_text(json.dumps(m))
     assert load_targets(folder).scene.environment is None
+
+
+def test_a_coat_index_fitted_without_a_falloff_records_its_frozen_loss(env_targets, tmp_path):
+    """`--fit-ior` alone under an environment: the coat's diffuse bands were copied to the device
+    inside the frozen loss, which Dr.Jit cannot record; it aborted the process (SIGABRT, no
+    message). Run in a process of its own, so that an abort fails this test alone."""
+    out = tmp_path / "fit"
+    cli = str(Path(sys.executable).with_name("bumpfit"))
+    done = subprocess.run([cli, "fit", "--targets", str(env_targets), "--out", str(out), "--iterations", "8",
+                           "--fit-ior", "--no-progress"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-400:]
+    assert np.isfinite(json.loads((out / "metrics.json").read_text())["fitted_ior"])
 
 
 def _edit(key_path, value=None, delete=False):

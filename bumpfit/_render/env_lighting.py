@@ -251,18 +251,22 @@ def coat_band_table(order: int) -> np.ndarray:
     return _COAT[order]
 
 
-def coat_band_ratios(order, ior, T):
-    """Per band, B_l / A_l at ``ior``: linear in ior between the table's entries."""
+def coat_band_ratios(order, ior, T, flat=None):
+    """Per band, B_l / A_l at ``ior``: linear in ior between the table's entries. A fitted
+    index (a Dr.Jit value) reads ``flat``, the table as a device array made beforehand
+    (EnvironmentLighting.coat_table): made here, inside a frozen loss, its copy to the device
+    cannot be recorded, and Dr.Jit aborts the process."""
     table = coat_band_table(order)
     step = COAT_IORS[1] - COAT_IORS[0]
     if not isinstance(ior, dr.ArrayBase):
         f = np.clip((float(ior) - COAT_IORS[0]) / step, 0, len(COAT_IORS) - 1.0001)
         i = int(f)
         return list((1 - (f - i)) * table[i] + (f - i) * table[i + 1])
+    if flat is None:
+        flat = T.Float(table.astype(np.float64 if T.double else np.float32).ravel())
     f = dr.clip((ior - float(COAT_IORS[0])) / float(step), 0.0, len(COAT_IORS) - 1.0001)
     i = dr.floor(f)
     t = f - i
-    flat = T.Float(table.astype(np.float64 if T.double else np.float32).ravel())
     idx = T.UInt(i) * (order + 1)
     return [dr.lerp(dr.gather(T.Float, flat, idx + l), dr.gather(T.Float, flat, idx + order + 1 + l), t)
             for l in range(order + 1)]
@@ -451,7 +455,7 @@ class EnvironmentLighting:
     """An environment's suns, diffuse sky and glossy sky, ready for the shader."""
 
     DRJIT_STRUCT = {"sh": list, "suns": list, "glossy_sky": object, "prefiltered": object, "albedo_table": object,
-                    "ggx_table": object}
+                    "ggx_table": object, "coat_table": object}
 
     def __init__(self, env, options: EnvLightingOptions):
         options.validate()
@@ -482,7 +486,9 @@ class EnvironmentLighting:
         dtype = np.float64 if self.T.double else np.float32
         self.albedo_table = self.T.Float(lobe_albedo_table()[2].astype(dtype).ravel())
         self.ggx_table = self.T.Float(ggx_albedo_tables().astype(dtype).ravel())
-        dr.make_opaque(self.albedo_table, self.ggx_table)
+        # a fitted coat index's diffuse bands (coat_band_ratios), read by the frozen loss as input
+        self.coat_table = self.T.Float(coat_band_table(options.sh_order).astype(dtype).ravel())
+        dr.make_opaque(self.albedo_table, self.ggx_table, self.coat_table)
         self.power_share_of_suns = float(sum(e @ LUMINANCE for e in self.sun_irradiance)) / max(
             float(((radiance @ LUMINANCE) * omega).sum()), 1e-30)
 
@@ -536,7 +542,7 @@ class EnvironmentLighting:
             table, knots = falloff_band_table(order), as_knots(falloff)
             ratios = [sum(float(table[k, l]) * w for k, w in enumerate(knots)) for l in range(order + 1)]
         elif ior is not None:
-            ratios = coat_band_ratios(order, ior, self.T)
+            ratios = coat_band_ratios(order, ior, self.T, self.coat_table)
         e = 0.0
         for k, c in zip(self.sh_used, self.sh):
             term = basis[k] * c
