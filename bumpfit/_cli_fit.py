@@ -20,8 +20,7 @@ HEIGHT_PRIOR = 0.5              # under an environment: the height prior at half
 
 
 def add_fit_options(p, positive_int, finite_float, iterations):
-    from ._fit.config import NOISE_FROM, PIXEL_AREA, FitConfig
-    from ._scene.scene import LOBES
+    from ._fit.config import FIT_LOBES, NOISE_FROM, PIXEL_AREA, FitConfig
     d = FitConfig()
     p.add_argument("--optimizer", choices=("adam", "lbfgs", "ncg"), default=d.optimizer,
                    help=f"adam: Dr.Jit's Adam; lbfgs / ncg: optimistix through the JAX bridge (default {d.optimizer})")
@@ -96,9 +95,10 @@ def add_fit_options(p, positive_int, finite_float, iterations):
     p.add_argument("--material-warmup", type=int, default=d.material_warmup, metavar="N",
                    help="with material unknowns: the first N iterations (at most half of Adam's) move "
                         f"only the material (default {d.material_warmup})")
-    p.add_argument("--lobe", choices=LOBES, default=None,
-                   help="the specular lobe fitted with --fit-specular or an unknown material (default: ggx for "
-                        "an unknown material, whose highlights come from a real BSDF; phong otherwise)")
+    p.add_argument("--lobe", choices=FIT_LOBES, default=None,
+                   help="the specular lobe fitted with --fit-specular or an unknown material; auto: each "
+                        "lobe's material warmed up, the one that fits better kept (default: auto for an "
+                        "unknown material, whose highlights may come from either; phong otherwise)")
     p.add_argument("--min-view-cos", type=float, default=d.min_view_cos, metavar="C",
                    help="shader: leave pixels seen at n . v below C (grazing) out of the loss "
                         f"(default {d.min_view_cos})")
@@ -161,7 +161,7 @@ def config_from_args(args, height_shape, normal_model, scheme, material_known=Tr
     cfg = FitConfig(optimizer=args.optimizer, iterations=args.iterations, schedule=schedule, lr=args.lr,
                      smoothness=args.smoothness, loss=loss, huber_delta=args.huber_delta, shared_weight=shared_weight, backend=args.backend,
                      normal_model=args.normal_model or normal_model, scheme=args.scheme or scheme,
-                     spp=args.spp, supersample=args.supersample, pixel_area=args.pixel_area, min_view_cos=args.min_view_cos, material_warmup=args.material_warmup, lobe=args.lobe or ("ggx" if unknown else FitConfig.lobe), checkpoint_every=args.checkpoint_every, levels=args.levels,
+                     spp=args.spp, supersample=args.supersample, pixel_area=args.pixel_area, min_view_cos=args.min_view_cos, material_warmup=args.material_warmup, lobe=args.lobe or ("auto" if unknown else FitConfig.lobe), checkpoint_every=args.checkpoint_every, levels=args.levels,
                      fit_albedo=args.fit_albedo if (args.fit_albedo != "none" or not unknown) else "constant",
                      fit_specular=args.fit_specular or unknown, fit_ior=args.fit_ior or unknown,
                      fit_env_scale=args.fit_env_scale or (unknown and environment),
@@ -292,6 +292,10 @@ def _summary(metrics, out, written):
         print(f"  budget             {metrics['iterations']} iterations ({read}, " +
               (f">= {b['extend_at_snr']:g}: doubled from {b['planned_iterations']}" if b["extended"] else
                f"under {b['extend_at_snr']:g}: as planned; --extend-at-snr sets the bar") + ")")
+    if metrics.get("lobe_choice"):
+        c = metrics["lobe_choice"]
+        print(f"  specular lobe      {c['lobe']}, the better fit after each lobe's material warm-up (loss " +
+              ", ".join(f"{k} {fmt(v)}" for k, v in c["losses"].items()) + "; --lobe sets it)")
     prior = (metrics.get("noise_weights") or {}).get("height_prior")
     if prior:
         print(f"  height prior       weights {fmt(prior['height_weight'])} on the height, {fmt(prior['slope_weight'])} "

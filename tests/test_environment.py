@@ -419,6 +419,10 @@ def test_fit_defaults_follow_what_the_targets_state(env_targets, tmp_path):
     assert (given.shared_weight, given.loss, given.reweigh_at, given.height_prior) == (0.5, "l1", 0, 0.0)
     args.reweigh_at, args.height_prior = None, 0.0
     assert cfg(material_known=False, environment=True, mirror=False).height_prior == 0.0
+    # the specular lobe: chosen by the fit where the material is unknown, phong beside a stated one
+    assert (unknown.lobe, known.lobe) == ("auto", FitConfig.lobe)
+    args.lobe = "ggx"
+    assert cfg(material_known=False, environment=True, mirror=False).lobe == "ggx"
 
 
 def test_fit_summary_says_what_the_height_prior_weighed(capsys):

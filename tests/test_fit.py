@@ -182,6 +182,48 @@ def test_joint_albedo_and_specular_recovery(T):
     assert m["height_rel_rmse"] < 0.1
 
 
+@pytest.mark.parametrize("lobe", ["phong", "ggx"])
+def test_auto_lobe_keeps_the_lobe_that_rendered_the_targets(T, tmp_path, lobe):
+    """cfg.lobe "auto": each lobe's material warmed up alone and the better fit kept. The
+    winner's warm-up is the fit's own (logged as its first iterations, Adam going on from its
+    state), so the fit is the one the right lobe named outright would give; a resume keeps
+    the choice (made before the interrupt) or makes it again (interrupted while choosing)."""
+    import bumpfit._fit.driver as F
+    scene, lights, _, truth = tiny_problem(T)
+    truth_scene = replace(scene, height=HeightField(truth / 0.01, scale=0.01, T=T),
+                          material=Material(albedo=(0.7, 0.5, 0.3), ks=0.3, shininess=40, lobe=lobe))
+    targets = [to_numpy(i, scene.camera) for i in render(truth_scene, lights=lights, T=T)]
+    start = replace(scene, material=Material(albedo=(0.5, 0.5, 0.5), ks=0.0, shininess=40))
+    cfg = FitConfig(iterations=200, schedule=((16, 32),), levels=3, fit_albedo="constant", fit_specular=True,
+                    lobe="auto", checkpoint_every=50)
+    run = lambda c, **k: fit(start, lights, targets, 0.01, c, truth=truth, T=T, progress=False, **k)
+    auto = run(cfg)
+    choice = auto.metrics["lobe_choice"]
+    other = ({"phong", "ggx"} - {lobe}).pop()
+    assert choice["lobe"] == lobe == auto.metrics["fitted_lobe"] and choice["iterations"] == 100
+    assert choice["losses"][other] > 3 * choice["losses"][lobe], choice
+    assert [row["iteration"] for row in auto.log] == list(range(1, 201))
+    named = run(replace(cfg, lobe=lobe))
+    assert np.allclose(auto.height, named.height, atol=1e-7, rtol=0)
+    assert auto.metrics["height_rel_rmse"] < 0.5 * (auto.log[99]["height_rel_rmse"])
+    # checkpoints every 50: each lobe's warm-up writes one (at 50, before the choice), the fit
+    # its next at 150 (with the choice)
+    for stop_after, chosen_before in ((1, False), (3, True)):
+        ckpt = tmp_path / f"ck{stop_after}.npz"
+        fit_interrupted(stop_after, start, lights, targets, 0.01, cfg, truth=truth, T=T, progress=False,
+                        checkpoint=ckpt)
+        assert (load_checkpoint(ckpt, cfg)["lobe_choice"] is not None) == chosen_before
+        real, calls = F._choose_lobe, []
+        F._choose_lobe = lambda *a, **k: calls.append(1) or real(*a, **k)
+        try:
+            resumed = run(cfg, checkpoint=ckpt, resume=True)
+        finally:
+            F._choose_lobe = real
+        assert len(calls) == (0 if chosen_before else 1)
+        assert resumed.metrics["lobe_choice"]["lobe"] == lobe
+        assert np.allclose(resumed.height, auto.height, atol=1e-7, rtol=0)
+
+
 def test_joint_fitting_needs_adam():
     from bumpfit._base.errors import BumpfitError
     with pytest.raises(BumpfitError, match="adam"):

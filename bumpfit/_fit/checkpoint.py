@@ -18,16 +18,18 @@ CHECKPOINT = "checkpoint.npz"
 
 
 def _save_checkpoint(path, cfg, stage, it, variables, adam, log, elapsed, height=None, material=None,
-                     reweighed=None):
+                     reweighed=None, lobe_choice=None):
     """variables/adam: the optimiser's arrays and Adam states by name, mid-stage; or, at a
     stage boundary, None plus the composed height (and material unknowns) the next stage starts from.
     reweighed: what the reweighing set, if it has: {"weights": per view None or per image an
     array, "budget": the last stage's budget as cfg.extend_at_snr decided it, and what the
-    metrics report of it: "weights_p5_p50_p95", "height_prior" (set_height_prior's weights)}."""
+    metrics report of it: "weights_p5_p50_p95", "height_prior" (set_height_prior's weights)}.
+    lobe_choice: with cfg.lobe "auto", the lobe the warm-ups chose (and their losses), once chosen."""
     reweighed = reweighed or {}
     payload = {"stage": np.array(stage), "it": np.array(it),
                "elapsed": np.array(elapsed), "log": np.array(json.dumps(log)),
-               "reweighed": np.array(json.dumps({k: v for k, v in reweighed.items() if k != "weights"}))}
+               "reweighed": np.array(json.dumps({k: v for k, v in reweighed.items() if k != "weights"})),
+               "lobe_choice": np.array(json.dumps(lobe_choice))}
     for v, per_image in enumerate(reweighed.get("weights") or []):
         for k, w in enumerate(per_image or []):
             payload[f"weights_{v}_{k}"] = np.asarray(w, np.float32)
@@ -51,7 +53,8 @@ def load_checkpoint(path, cfg):
             if k.startswith("adam_") and k.endswith("_t")} or None
     return {"stage": int(data["stage"]), "it": int(data["it"]), "values": variables, "adam": adam,
             "height": data.get("height"), "material": data.get("material"), "log": json.loads(str(data["log"])),
-            "elapsed": float(data["elapsed"]), "reweighed": _reweighed(data)}
+            "elapsed": float(data["elapsed"]), "reweighed": _reweighed(data),
+            "lobe_choice": json.loads(str(data["lobe_choice"])) if "lobe_choice" in data else None}
 
 
 def _reweighed(data):

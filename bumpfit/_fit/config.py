@@ -17,6 +17,9 @@ from .observe import ObservePolicy
 OPTIMIZERS = ("adam", "lbfgs", "ncg")
 
 
+FIT_LOBES = LOBES + ("auto",)     # auto: the lobe whose material warm-up fits the targets better
+
+
 LOSSES = ("l2", "l1", "huber")
 
 
@@ -63,7 +66,8 @@ class FitConfig:
                                           # "pixel" (the model's variance over a pixel's sub-samples: the targets'
                                           # antialiasing noise; ShaderProblem.reweigh_by_pixel_variance)
     huber_delta: float = 0.04             # Huber's knee, relative to the targets' mean radiance (the loss's pixels)
-    lobe: str = "phong"                   # the specular lobe fitted when the material is unknown: phong or ggx
+    lobe: str = "phong"                   # the specular lobe fitted when the material is unknown: phong, ggx or
+                                          # auto (each warmed up on the material, the lower loss kept: driver)
     polar_cap_deg: float = 20.0          # lat-long texels this close to a pole are scored apart (metrics)
     min_view_cos: float = 0.0             # pixels seen more grazing than this (smooth n . v) stay out of the loss
     normal_model: str = "tangent"
@@ -98,8 +102,8 @@ class FitConfig:
             raise BumpfitError("joint albedo / specular fitting is implemented for --optimizer adam only")
         if not 0.0 <= self.polar_cap_deg < 90.0:
             raise BumpfitError(f"the polar cap must lie in [0, 90) degrees, got {self.polar_cap_deg}")
-        if self.lobe not in LOBES:
-            raise BumpfitError(f"--lobe must be {' or '.join(LOBES)}, got {self.lobe!r}")
+        if self.lobe not in FIT_LOBES:
+            raise BumpfitError(f"--lobe must be {', '.join(FIT_LOBES)}, got {self.lobe!r}")
         if not 0.0 <= self.min_view_cos < 1.0:
             raise BumpfitError(f"--min-view-cos must lie in [0, 1), got {self.min_view_cos}")
         if not 0 <= self.polish_iterations <= max(self.iterations - 1, 0):

@@ -21,6 +21,9 @@ from .._base.backend import aligned_float
 from .._base.errors import BumpfitError
 from .checkpoint import _adam_states, _restore_adam, _save_checkpoint, load_checkpoint
 from .config import FitConfig
+
+
+LOBE_CHOICE_ITERATIONS = 150       # cfg.lobe "auto" without a warm-up: each lobe's material steps (the warm-up's)
 from .objective import gradient_function
 from .metrics import height_error_by_scale, height_metrics, latitude_table, normal_mae_deg, polar_caps, texel_normals
 from .params import MaterialParam, Pyramid, resample
@@ -102,7 +105,14 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
     env_scale0 = scene.environment.scale if scene.environment is not None else 1.0
     if cfg.fit_env_scale and scene.environment is None:
         raise BumpfitError("--fit-env-scale needs targets with an environment")
-    mparam = MaterialParam(scene.material, cfg, tuple(cfg.schedule[-1]), wrap_u, T, env_scale=env_scale0)
+
+    def material_param(lobe):
+        return MaterialParam(scene.material, replace(cfg, lobe=lobe), tuple(cfg.schedule[-1]), wrap_u, T,
+                             env_scale=env_scale0)
+    # cfg.lobe "auto": the lobe is chosen by the first stage's material warm-up (a checkpoint keeps it)
+    lobe_choice = state.get("lobe_choice")
+    choose_lobe = cfg.lobe == "auto" and cfg.fit_specular and not lobe_choice
+    mparam = material_param(lobe_choice["lobe"] if lobe_choice else cfg.lobe if cfg.lobe != "auto" else "ggx")
     if mvalues is None:
         mvalues = mparam.initial()
     try:
@@ -121,28 +131,46 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                 if mparam.size:
                     variables["m"] = mvalues
             start_it = state["it"] if resuming else 0
+            adam_state = state["adam"] if resuming else None
 
-            def record(it, loss, height_of):
+            def log_row(it, loss, height_of, seconds=None):
                 """Log one iteration; height_of() gives the current height (D units), asked for
                 only when metrics are due."""
                 row = {"stage": s, "iteration": sum(stage_iters[:s]) + it + 1, "resolution": f"{shape[0]}x{shape[1]}",
-                       "seconds": time.perf_counter() - t_start, "loss": loss}
+                       "seconds": time.perf_counter() - t_start if seconds is None else seconds, "loss": loss}
                 if truth_s is not None and ((it + 1) % 10 == 0 or it + 1 == stage_total[s]):
                     row.update(height_metrics(height_of().reshape(shape) * height_scale, truth_s, scored))
                 log.append(row)
+                return row
+
+            def record(it, loss, height_of):
+                row = log_row(it, loss, height_of)
                 bar.set_postfix(res=row["resolution"], loss=f"{loss:.3e}", refresh=False)
                 bar.update(1)
 
             def save(it, vals, adam):
                 if checkpoint:
                     _save_checkpoint(checkpoint, cfg, s, it, vals, adam, log, time.perf_counter() - t_start,
-                                     reweighed=reweigh_state)
+                                     reweighed=reweigh_state, lobe_choice=lobe_choice)
 
             def objective(v, context):
                 problem, param, mparam = context
                 material = mparam.material(v["m"]) if "m" in v else None
                 env_scale = mparam.env_scale(v["m"]) if "m" in v else None
                 return problem.loss(param.compose(v["x"]), shape, material, env_scale)
+            if choose_lobe and cfg.optimizer == "adam":
+                # each lobe's warm-up run; the winner's is this stage's warm-up, logged as such
+                start_values, warmup = dict(variables), cfg.adam_share(s)[1]
+                mparam, variables["m"], lobe_choice, rows, warmed_adam = _choose_lobe(
+                    objective, problem, param, variables["x"], material_param, cfg,
+                    warmup or LOBE_CHOICE_ITERATIONS, T, bar, counted=bool(warmup),
+                    on_interrupt=lambda *a: save(0, start_values, None))
+                if warmup:
+                    start = np.array(param.compose(T.Float(np.asarray(variables["x"], np.float32))), np.float64)
+                    for it, loss, seconds in rows:
+                        log_row(it, loss, lambda: start, seconds - t_start)
+                    start_it, adam_state = warmup, warmed_adam
+                choose_lobe = False
             grads = partial_context(gradient_function(objective, freeze=problem.freezable), (problem, param, mparam))
             if cfg.optimizer == "adam":
                 # the material alone for at most half of Adam's share: the height moves with it after
@@ -186,7 +214,7 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                 last = s + 1 == len(cfg.schedule)
                 if start_it < adam_iters:
                     variables = _run_adam(grads, param, cfg, variables, start_it, adam_iters,
-                                          state["adam"] if resuming else None, record, save, T, warmup=warmup,
+                                          adam_state, record, save, T, warmup=warmup,
                                           reweigh=reweigh if cfg.reweigh_at and last else None)
                 if polish:
                     # the height's low frequencies converge slowly under Adam (its steps do not
@@ -202,7 +230,7 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
             height = np.array(param.compose(T.Float(coeffs.astype(np.float32))), dtype=np.float64).reshape(shape)
             if s + 1 < len(cfg.schedule) and checkpoint:
                 _save_checkpoint(checkpoint, cfg, s + 1, 0, None, None, log, time.perf_counter() - t_start,
-                                 height=height, material=mvalues)
+                                 height=height, material=mvalues, lobe_choice=lobe_choice)
     finally:
         bar.close()
     shape = tuple(cfg.schedule[-1])
@@ -237,6 +265,8 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
     if budget.get("decided"):
         metrics["budget"] = {"extend_at_snr": cfg.extend_at_snr, "snr_at_reweigh": budget.get("snr"),
                              "extended": bool(budget.get("extended")), "planned_iterations": cfg.iterations}
+    if lobe_choice:
+        metrics["lobe_choice"] = lobe_choice
     if cfg.fit_albedo == "constant":
         metrics["fitted_albedo"] = material_values["albedo"].tolist()
     if truth is not None:
@@ -277,13 +307,44 @@ def partial_context(grads, context):
     return lambda variables: grads(variables, context)
 
 
-def _run_adam(grads, param, cfg, variables, start_it, n_iters, adam, record, save, T, warmup=0, reweigh=None):
+def _choose_lobe(objective, problem, param, x, material_param, cfg, n_iters, T, bar, counted, on_interrupt):
+    """cfg.lobe "auto": each specular lobe's material warmed up alone (``n_iters`` Adam steps,
+    the height held at ``x``) and the one whose loss ends lower kept. Neither lobe mimics the
+    other: GGX fitted to a Blinn-Phong material bent the height to 4.0 x its spread, Blinn-Phong
+    fitted to Mitsuba's roughplastic to 5.8, and at the warm-up's end the right lobe's loss was
+    14x and 300x lower (README). ``counted``: the progress bar already counts one warm-up (the
+    winner's stands for the stage's own). Returns (its MaterialParam, its warmed-up values, what
+    metrics.json reports: {"lobe", "losses": per lobe, "iterations"}, its (iteration, loss,
+    clock) rows, its Adam states (the stage goes on from them, as from its own warm-up))."""
+    from .._scene.scene import LOBES
+    losses, warmed = {}, {}
+    bar.total += n_iters * (len(LOBES) - 1 if counted else len(LOBES))
+    for lobe in LOBES:
+        mparam = material_param(lobe)
+        grads = partial_context(gradient_function(objective, freeze=problem.freezable), (problem, param, mparam))
+        rows, final = [], {}
+
+        def record(it, loss, height_of):
+            rows.append((it, loss, time.perf_counter()))
+            bar.set_postfix(lobe=lobe, loss=f"{loss:.3e}", refresh=False)
+            bar.update(1)
+        values = _run_adam(grads, param, cfg, {"x": x, "m": mparam.initial()}, 0, n_iters, None, record,
+                           on_interrupt, T, warmup=n_iters, final=final)
+        losses[lobe], warmed[lobe] = rows[-1][1], (mparam, values["m"], rows, final["adam"])
+    best = min(losses, key=losses.get)
+    mparam, values, rows, adam = warmed[best]
+    return mparam, values, {"lobe": best, "losses": losses, "iterations": n_iters}, rows, adam
+
+
+def _run_adam(grads, param, cfg, variables, start_it, n_iters, adam, record, save, T, warmup=0, reweigh=None,
+              final=None):
     """Adam over named variables ('x': height coefficients, 'm': material unknowns); ``grads``
     is a :func:`gradient_function`. For the first ``warmup`` iterations only the material moves:
     from a grey start, the first steps' residual is the material's, and a height free to move
     then bends the normals to explain it, and keeps the bend (measured: README). ``reweigh``
     (values -> None, or a new end for Adam: cfg.extend_at_snr) is called at iteration
-    cfg.reweigh_at, or at a resume past it (then it sets the weights the checkpoint kept)."""
+    cfg.reweigh_at, or at a resume past it (then it sets the weights the checkpoint kept). ``final``
+    (a dict), if given, receives the Adam states at the end, for a run that goes on from them."""
     from drjit.opt import Adam
     opt = Adam(lr=cfg.lr)
     for key, value in variables.items():
@@ -319,6 +380,8 @@ def _run_adam(grads, param, cfg, variables, start_it, n_iters, adam, record, sav
     except KeyboardInterrupt:
         save(it, snapshot(), _adam_states(opt))
         raise
+    if final is not None:
+        final["adam"] = _adam_states(opt)
     return snapshot()
 
 
