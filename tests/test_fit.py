@@ -224,6 +224,18 @@ def test_auto_lobe_keeps_the_lobe_that_rendered_the_targets(T, tmp_path, lobe):
         assert np.allclose(resumed.height, auto.height, atol=1e-7, rtol=0)
 
 
+def test_an_index_that_enters_nothing_is_not_reported_as_fitted(T):
+    """With Blinn-Phong and a recovered falloff the coat's index enters no term (GGX's Fresnel
+    and a coat without a falloff read it), so metrics.json must not report its start as fitted."""
+    from bumpfit._fit.params import MaterialParam
+    base = Material(albedo=(0.5, 0.5, 0.5), ks=0.1, shininess=20)
+    observed = np.ones((4, 8), bool)
+    for lobe, falloff, reported in (("phong", True, False), ("ggx", True, True), ("phong", False, True)):
+        cfg = FitConfig(fit_specular=True, fit_ior=True, fit_falloff=falloff, lobe=lobe)
+        mp = MaterialParam(base, cfg, (4, 8), True, T)
+        assert ("fitted_ior" in mp.describe(mp.initial(), observed)) == reported, (lobe, falloff)
+
+
 def test_joint_fitting_needs_adam():
     from bumpfit._base.errors import BumpfitError
     with pytest.raises(BumpfitError, match="adam"):

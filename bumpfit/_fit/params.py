@@ -160,6 +160,10 @@ class MaterialParam:
             per_texel = v["albedo"].reshape(-1, 3)
             keep = observed.ravel() if observed.any() else np.ones(len(per_texel), bool)
             out["fitted_albedo_mean_observed"] = per_texel[keep].mean(0).tolist()
+        if "ior" in v and self.lobe != "ggx" and "falloff" in self.slots:
+            # the index enters GGX's Fresnel and a coat's falloff; with Blinn-Phong and a fitted
+            # falloff it enters nothing and stays at its start: not a recovered value
+            del v["ior"]
         for key in ("ks", "shininess", "ior", "env_scale", "falloff"):
             if key in v:
                 out[f"fitted_{key}"] = v[key]
