@@ -119,15 +119,20 @@ def main(argv=None):
         m = fitted(folder, args.out / f"fit_{room}_s{seed}_{slug}", options)
         rows.append({"room": room, "seed": seed, "variant": name, "options": options,
                      **{k: m.get(k) for k in ("height_rel_rmse", "normal_mae_deg", "observed_fraction", "iterations",
-                                              "seconds", "fitted_ggx_alpha", "fitted_ior", "fitted_env_scale")},
+                                              "seconds", "fitted_lobe", "fitted_ggx_alpha", "fitted_shininess",
+                                              "fitted_ior", "fitted_env_scale")},
                      "snr_at_reweigh": (m.get("budget") or {}).get("snr_at_reweigh")})
-    lines = ["| room | variant | seed | height RMSE / spread | normal MAE | alpha / index / room scale | iterations (snr read) | fit |",
+    lines = ["| room | variant | seed | height RMSE / spread | normal MAE | lobe: alpha or width / index / room scale "
+             "| iterations (snr read) | fit |",
              "|---|---|---|---|---|---|---|---|"]
+    fmt = lambda v: "-" if v is None else f"{v:.3f}"
     for r in rows:
         snr = f" ({r['snr_at_reweigh']:.1f})" if r["snr_at_reweigh"] is not None else ""
         lines.append(f"| {r['room']} | {r['variant']} | {r['seed']} | {r['height_rel_rmse']:.3f} | "
-                     f"{r['normal_mae_deg']:.2f} deg | {r['fitted_ggx_alpha']:.3f} / {r['fitted_ior']:.3f} / "
-                     f"{r['fitted_env_scale']:.3f} | {r['iterations']}{snr} | {r['seconds']:.0f} s |")
+                     f"{r['normal_mae_deg']:.2f} deg | {r['fitted_lobe']}: "
+                     f"{fmt(r['fitted_ggx_alpha'] if r['fitted_lobe'] == 'ggx' else r['fitted_shininess'])} / "
+                     f"{fmt(r['fitted_ior'])} / {fmt(r['fitted_env_scale'])} | {r['iterations']}{snr} | "
+                     f"{r['seconds']:.0f} s |")
     table = "\n".join(lines)
     with atomic_path(args.out / "table.md") as tmp:
         Path(tmp).write_text(table + "\n")
