@@ -295,7 +295,8 @@ def _summary(metrics, out, written):
     if metrics.get("lobe_choice"):
         c = metrics["lobe_choice"]
         print(f"  specular lobe      {c['lobe']}, the better fit after each lobe's material warm-up (loss " +
-              ", ".join(f"{k} {fmt(v)}" for k, v in c["losses"].items()) + "; --lobe sets it)")
+              ", ".join(f"{k} {fmt(v) if v is not None else 'not finite'}" for k, v in c["losses"].items()) +
+              "; --lobe sets it)")
     prior = (metrics.get("noise_weights") or {}).get("height_prior")
     if prior:
         print(f"  height prior       weights {fmt(prior['height_weight'])} on the height, {fmt(prior['slope_weight'])} "

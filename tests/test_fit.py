@@ -224,6 +224,34 @@ def test_auto_lobe_keeps_the_lobe_that_rendered_the_targets(T, tmp_path, lobe):
         assert np.allclose(resumed.height, auto.height, atol=1e-7, rtol=0)
 
 
+def test_a_lobe_whose_warm_up_diverges_is_not_chosen(T):
+    """A non-finite warm-up loss must lose the lobe choice (min() over a NaN depends on the
+    order) and be reported as None (JSON has no NaN): the right lobe's warm-up made to read NaN."""
+    import bumpfit._fit.driver as F
+    scene, lights, _, truth = tiny_problem(T, texels=(8, 16), image=24)
+    truth_scene = replace(scene, height=HeightField(truth / 0.01, scale=0.01, T=T),
+                          material=Material(albedo=(0.7, 0.5, 0.3), ks=0.3, shininess=40, lobe="phong"))
+    targets = [to_numpy(i, scene.camera) for i in render(truth_scene, lights=lights, T=T)]
+    start = replace(scene, material=Material(albedo=(0.5, 0.5, 0.5), ks=0.0, shininess=40))
+    cfg = FitConfig(iterations=40, schedule=((8, 16),), levels=2, fit_albedo="constant", fit_specular=True,
+                    lobe="auto")
+    real, calls = F._run_adam, []
+
+    def phong_reads_nan(*a, **k):
+        calls.append(1)
+        if len(calls) == 1:         # the first warm-up is Blinn-Phong's (LOBES' order)
+            record = a[7]
+            a = a[:7] + (lambda it, loss, h: record(it, float("nan"), h),) + a[8:]
+        return real(*a, **k)
+    F._run_adam = phong_reads_nan
+    try:
+        m = fit(start, lights, targets, 0.01, cfg, truth=truth, T=T, progress=False).metrics
+    finally:
+        F._run_adam = real
+    assert m["lobe_choice"]["lobe"] == "ggx" and m["lobe_choice"]["losses"]["phong"] is None
+    assert np.isfinite(m["lobe_choice"]["losses"]["ggx"])
+
+
 def test_an_index_that_enters_nothing_is_not_reported_as_fitted(T):
     """With Blinn-Phong and a recovered falloff the coat's index enters no term (GGX's Fresnel
     and a coat without a falloff read it), so metrics.json must not report its start as fitted."""

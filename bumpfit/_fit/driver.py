@@ -21,13 +21,13 @@ from .._base.backend import aligned_float
 from .._base.errors import BumpfitError
 from .checkpoint import _adam_states, _restore_adam, _save_checkpoint, load_checkpoint
 from .config import FitConfig
-
-
-LOBE_CHOICE_ITERATIONS = 150       # cfg.lobe "auto" without a warm-up: each lobe's material steps (the warm-up's)
 from .objective import gradient_function
 from .metrics import height_error_by_scale, height_metrics, latitude_table, normal_mae_deg, polar_caps, texel_normals
 from .params import MaterialParam, Pyramid, resample
 from .shader_problem import ShaderProblem
+
+
+LOBE_CHOICE_ITERATIONS = 150       # cfg.lobe "auto" without a warm-up: each lobe's material steps (the warm-up's)
 
 
 @dataclass
@@ -330,10 +330,13 @@ def _choose_lobe(objective, problem, param, x, material_param, cfg, n_iters, T, 
             bar.update(1)
         values = _run_adam(grads, param, cfg, {"x": x, "m": mparam.initial()}, 0, n_iters, None, record,
                            on_interrupt, T, warmup=n_iters, final=final)
-        losses[lobe], warmed[lobe] = rows[-1][1], (mparam, values["m"], rows, final["adam"])
+        # a lobe whose warm-up diverged (a non-finite loss) cannot win
+        losses[lobe] = rows[-1][1] if np.isfinite(rows[-1][1]) else float("inf")
+        warmed[lobe] = (mparam, values["m"], rows, final["adam"])
     best = min(losses, key=losses.get)
     mparam, values, rows, adam = warmed[best]
-    return mparam, values, {"lobe": best, "losses": losses, "iterations": n_iters}, rows, adam
+    reported = {k: (v if np.isfinite(v) else None) for k, v in losses.items()}     # JSON has no inf
+    return mparam, values, {"lobe": best, "losses": reported, "iterations": n_iters}, rows, adam
 
 
 def _run_adam(grads, param, cfg, variables, start_it, n_iters, adam, record, save, T, warmup=0, reweigh=None,
