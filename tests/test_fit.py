@@ -165,13 +165,19 @@ def test_parse_schedule():
             parse_schedule(bad)
 
 
+def specular_targets(T, lobe, **tiny):
+    """Noise-free targets of the tiny sphere with albedo (0.7, 0.5, 0.3) and a ks 0.3, e 40 lobe
+    of the given family; (a grey start without a lobe, the lights, the targets, the true height)."""
+    scene, lights, _, truth = tiny_problem(T, **tiny)
+    truth_scene = replace(scene, height=HeightField(truth / 0.01, scale=0.01, T=T),
+                          material=Material(albedo=(0.7, 0.5, 0.3), ks=0.3, shininess=40, lobe=lobe))
+    targets = [to_numpy(i, scene.camera) for i in render(truth_scene, lights=lights, T=T)]
+    return replace(scene, material=Material(albedo=(0.5, 0.5, 0.5), ks=0.0, shininess=40)), lights, targets, truth
+
+
 def test_joint_albedo_and_specular_recovery(T):
     """Albedo and the specular lobe, started from grey 0.5 and ks 0.05, recovered with D."""
-    scene, lights, _, truth = tiny_problem(T, ks=0.0)
-    truth_scene = replace(scene, height=HeightField(truth / 0.01, scale=0.01, T=T),
-                          material=Material(albedo=(0.7, 0.5, 0.3), ks=0.3, shininess=40))
-    targets = [to_numpy(i, scene.camera) for i in render(truth_scene, lights=lights, T=T)]
-    start = replace(scene, material=Material(albedo=(0.5, 0.5, 0.5), ks=0.0, shininess=40))
+    start, lights, targets, truth = specular_targets(T, "phong")
     cfg = FitConfig(iterations=1000, schedule=((16, 32),), levels=3, fit_albedo="constant", fit_specular=True)
     m = fit(start, lights, targets, 0.01, cfg, truth=truth, T=T, progress=False).metrics
     # noise-free targets from the same model: everything is identifiable; 1% is far from the start
@@ -183,17 +189,13 @@ def test_joint_albedo_and_specular_recovery(T):
 
 
 @pytest.mark.parametrize("lobe", ["phong", "ggx"])
-def test_auto_lobe_keeps_the_lobe_that_rendered_the_targets(T, tmp_path, lobe):
+def test_auto_lobe_keeps_the_lobe_that_rendered_the_targets(T, tmp_path, monkeypatch, lobe):
     """cfg.lobe "auto": each lobe's material warmed up alone and the better fit kept. The
     winner's warm-up is the fit's own (logged as its first iterations, Adam going on from its
     state), so the fit is the one the right lobe named outright would give; a resume keeps
     the choice (made before the interrupt) or makes it again (interrupted while choosing)."""
     import bumpfit._fit.driver as F
-    scene, lights, _, truth = tiny_problem(T)
-    truth_scene = replace(scene, height=HeightField(truth / 0.01, scale=0.01, T=T),
-                          material=Material(albedo=(0.7, 0.5, 0.3), ks=0.3, shininess=40, lobe=lobe))
-    targets = [to_numpy(i, scene.camera) for i in render(truth_scene, lights=lights, T=T)]
-    start = replace(scene, material=Material(albedo=(0.5, 0.5, 0.5), ks=0.0, shininess=40))
+    start, lights, targets, truth = specular_targets(T, lobe)
     cfg = FitConfig(iterations=200, schedule=((16, 32),), levels=3, fit_albedo="constant", fit_specular=True,
                     lobe="auto", checkpoint_every=50)
     run = lambda c, **k: fit(start, lights, targets, 0.01, c, truth=truth, T=T, progress=False, **k)
@@ -214,25 +216,19 @@ def test_auto_lobe_keeps_the_lobe_that_rendered_the_targets(T, tmp_path, lobe):
                         checkpoint=ckpt)
         assert (load_checkpoint(ckpt, cfg)["lobe_choice"] is not None) == chosen_before
         real, calls = F._choose_lobe, []
-        F._choose_lobe = lambda *a, **k: calls.append(1) or real(*a, **k)
-        try:
+        with monkeypatch.context() as patch:
+            patch.setattr(F, "_choose_lobe", lambda *a, **k: calls.append(1) or real(*a, **k))
             resumed = run(cfg, checkpoint=ckpt, resume=True)
-        finally:
-            F._choose_lobe = real
         assert len(calls) == (0 if chosen_before else 1)
         assert resumed.metrics["lobe_choice"]["lobe"] == lobe
         assert np.allclose(resumed.height, auto.height, atol=1e-7, rtol=0)
 
 
-def test_a_lobe_whose_warm_up_diverges_is_not_chosen(T):
+def test_a_lobe_whose_warm_up_diverges_is_not_chosen(T, monkeypatch):
     """A non-finite warm-up loss must lose the lobe choice (min() over a NaN depends on the
     order) and be reported as None (JSON has no NaN): the right lobe's warm-up made to read NaN."""
     import bumpfit._fit.driver as F
-    scene, lights, _, truth = tiny_problem(T, texels=(8, 16), image=24)
-    truth_scene = replace(scene, height=HeightField(truth / 0.01, scale=0.01, T=T),
-                          material=Material(albedo=(0.7, 0.5, 0.3), ks=0.3, shininess=40, lobe="phong"))
-    targets = [to_numpy(i, scene.camera) for i in render(truth_scene, lights=lights, T=T)]
-    start = replace(scene, material=Material(albedo=(0.5, 0.5, 0.5), ks=0.0, shininess=40))
+    start, lights, targets, truth = specular_targets(T, "phong", texels=(8, 16), image=24)
     cfg = FitConfig(iterations=40, schedule=((8, 16),), levels=2, fit_albedo="constant", fit_specular=True,
                     lobe="auto")
     real, calls = F._run_adam, []
@@ -243,11 +239,8 @@ def test_a_lobe_whose_warm_up_diverges_is_not_chosen(T):
             record = a[7]
             a = a[:7] + (lambda it, loss, h: record(it, float("nan"), h),) + a[8:]
         return real(*a, **k)
-    F._run_adam = phong_reads_nan
-    try:
-        m = fit(start, lights, targets, 0.01, cfg, truth=truth, T=T, progress=False).metrics
-    finally:
-        F._run_adam = real
+    monkeypatch.setattr(F, "_run_adam", phong_reads_nan)
+    m = fit(start, lights, targets, 0.01, cfg, truth=truth, T=T, progress=False).metrics
     assert m["lobe_choice"]["lobe"] == "ggx" and m["lobe_choice"]["losses"]["phong"] is None
     assert np.isfinite(m["lobe_choice"]["losses"]["ggx"])
 

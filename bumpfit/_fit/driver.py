@@ -112,7 +112,9 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
     # cfg.lobe "auto": the lobe is chosen by the first stage's material warm-up (a checkpoint keeps it)
     lobe_choice = state.get("lobe_choice")
     choose_lobe = cfg.lobe == "auto" and cfg.fit_specular and not lobe_choice
-    mparam = material_param(lobe_choice["lobe"] if lobe_choice else cfg.lobe if cfg.lobe != "auto" else "ggx")
+    lobe = lobe_choice["lobe"] if lobe_choice else cfg.lobe
+    # (while the choice is pending, any lobe stands in: the choice replaces it before the first step)
+    mparam = material_param("ggx" if lobe == "auto" else lobe)
     if mvalues is None:
         mvalues = mparam.initial()
     try:
@@ -158,7 +160,7 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                 material = mparam.material(v["m"]) if "m" in v else None
                 env_scale = mparam.env_scale(v["m"]) if "m" in v else None
                 return problem.loss(param.compose(v["x"]), shape, material, env_scale)
-            if choose_lobe and cfg.optimizer == "adam":
+            if choose_lobe:         # (fit_specular implies Adam: FitConfig.validate)
                 # each lobe's warm-up run; the winner's is this stage's warm-up, logged as such
                 start_values, warmup = dict(variables), cfg.adam_share(s)[1]
                 mparam, variables["m"], lobe_choice, rows, warmed_adam = _choose_lobe(

@@ -281,7 +281,7 @@ class ShaderProblem(Objective):
     rays are traced once; the cost is one kernel per view, linear in the number of images."""
 
     freezable = True
-    DRJIT_STRUCT = {"views": list, "prior_weights": object}
+    DRJIT_STRUCT = {"views": list, "height_prior_weights": object}
 
     def __init__(self, scene, lights, targets, height_scale, cfg: FitConfig, T, pixel_mask=None, cameras=None,
                  env_rotations=None):
@@ -331,7 +331,7 @@ class ShaderProblem(Objective):
                                    if cfg.reweigh_at else None))
         # cfg.height_prior: the prior's weights on the height and on its slopes, 0 until
         # set_height_prior (opaque: a frozen loss reads them as inputs)
-        self.prior_weights = dr.opaque(T.Array2, 0.0)
+        self.height_prior_weights = dr.opaque(T.Array2, 0.0)
         self.noise_level = None         # reweigh_by_noise: the weighted residual's noise variance per value
         # normalised as before compaction: per whole pixel (surface or background), image and channel
         self.n_values = max(sum(float(v.samples.whole_pixels) * len(v.images) for v in self.views), 1.0) * 3
@@ -615,7 +615,8 @@ class ShaderProblem(Objective):
 
     def restore_height_prior(self, prior):
         """Set the prior's weights (set_height_prior's, or a checkpoint's copy of them)."""
-        self.prior_weights = dr.opaque(self.T.Array2, (float(prior["height_weight"]), float(prior["slope_weight"])))
+        self.height_prior_weights = dr.opaque(self.T.Array2, (float(prior["height_weight"]),
+                                                               float(prior["slope_weight"])))
 
     def moving_light_snr(self, values, shape, material=None, env_scale=None):
         """What the moving light gives the fit against the targets' noise, at the fit: a view's
@@ -697,7 +698,8 @@ class ShaderProblem(Objective):
             slopes = dr.mean(du * du + dv * dv)
             data += cfg.smoothness * slopes
         if cfg.height_prior:
-            data += self.prior_weights[0] * dr.mean(values * values) + self.prior_weights[1] * slopes
+            a, b = self.height_prior_weights
+            data += a * dr.mean(values * values) + b * slopes
         return data
 
     def to_numpy(self, image):

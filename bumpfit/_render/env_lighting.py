@@ -251,7 +251,7 @@ def coat_band_table(order: int) -> np.ndarray:
     return _COAT[order]
 
 
-def coat_band_ratios(order, ior, T, flat=None):
+def coat_band_ratios(order, ior, T, flat):
     """Per band, B_l / A_l at ``ior``: linear in ior between the table's entries. A fitted
     index (a Dr.Jit value) reads ``flat``, the table as a device array made beforehand
     (EnvironmentLighting.coat_table): made here, inside a frozen loss, its copy to the device
@@ -262,8 +262,6 @@ def coat_band_ratios(order, ior, T, flat=None):
         f = np.clip((float(ior) - COAT_IORS[0]) / step, 0, len(COAT_IORS) - 1.0001)
         i = int(f)
         return list((1 - (f - i)) * table[i] + (f - i) * table[i + 1])
-    if flat is None:
-        flat = T.Float(table.astype(np.float64 if T.double else np.float32).ravel())
     f = dr.clip((ior - float(COAT_IORS[0])) / float(step), 0.0, len(COAT_IORS) - 1.0001)
     i = dr.floor(f)
     t = f - i
