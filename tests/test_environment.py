@@ -129,6 +129,25 @@ def test_glossy_models_follow_the_lobe_under_a_sky_brighter_above(T, model):
     assert np.abs(fast[inner] - ref[inner]).max() / ref[inner].max() < 0.02
 
 
+@pytest.mark.parametrize("model", ["sampled", "quadrature"])
+def test_many_glossy_draws_are_summed_in_batches_that_add_up_to_the_unrolled_sum(T, model, monkeypatch):
+    """Beyond UNROLLED_DRAWS a glossy term's draws are summed in batches of that many (one kernel
+    of 1024 unrolled draws compiled for over 15 minutes on an AVX2 machine): the batches, with
+    the draw's index an opaque input, give the one-kernel sum."""
+    from bumpfit._render import env_lighting
+    d = latlong_directions(65, 128)
+    env = LatLongEnvironment(np.repeat(1.0 + 0.9 * d[..., 1:2], 3, -1).astype(np.float32), T=T)
+    scene = _sphere_scene(T, env, Material(albedo=(0.0, 0.0, 0.0), ks=0.5, shininess=20.0), res=16)
+    shade = lambda: to_numpy(render(scene, env_options=EnvLightingOptions(extract_suns=False, glossy=model,
+                                                                          glossy_samples=24), T=T)[0], scene.camera)
+    monkeypatch.setattr(env_lighting, "UNROLLED_DRAWS", 64)
+    unrolled = shade()
+    monkeypatch.setattr(env_lighting, "UNROLLED_DRAWS", 8)
+    batched = shade()
+    assert unrolled.max() > 0.1 and np.isfinite(batched).all()
+    np.testing.assert_allclose(batched, unrolled, rtol=1e-5, atol=1e-6 * unrolled.max())
+
+
 def test_environment_rotation_turns_the_lighting(T):
     """to_world turns the map: its sun comes from the rotated direction; what is not a rotation
     is refused."""
@@ -174,14 +193,21 @@ def test_environment_terms_gradients_match_central_differences(T64, glossy, lobe
     def loss_at(p, grad_key=None):
         arrays = {}
         for k, v in p.items():
+            # opaque: a size-1 array is otherwise a literal, folded into the kernels, and every
+            # finite-difference step compiled them anew (~1 s each on an AVX2 machine: 290 s)
             a = T64.Float(np.asarray(v, np.float64))
+            dr.make_opaque(a)
             if k == grad_key:
                 dr.enable_grad(a)
             arrays[k] = a
-        albedo = T64.Array3(*(dr.gather(T64.Float, arrays["albedo"], c) for c in range(3)))
-        L = _env_loss(T64, texels, arrays["height"], albedo, dr.gather(T64.Float, arrays["ks"], 0),
-                      dr.gather(T64.Float, arrays["shininess"], 0), dr.gather(T64.Float, arrays["scale"], 0),
-                      env, glossy, dr.gather(T64.Float, arrays["ior"], 0) if "ior" in arrays else None)
+        # the material spread to the frame's 12 x 12 lanes, as the fit spreads it: a size-1 value
+        # read by wide expressions makes the backward pass one reduction kernel per use (the
+        # index's backward alone compiled 169 kernels)
+        lanes = dr.zeros(T64.UInt, 12 * 12)
+        spread = lambda k, c=0: dr.gather(T64.Float, arrays[k], lanes + c)
+        albedo = T64.Array3(*(spread("albedo", c) for c in range(3)))
+        L = _env_loss(T64, texels, arrays["height"], albedo, spread("ks"), spread("shininess"),
+                      dr.gather(T64.Float, arrays["scale"], 0), env, glossy, spread("ior") if "ior" in arrays else None)
         if grad_key is None:
             return float(L[0])
         dr.backward(L)

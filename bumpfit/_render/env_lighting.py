@@ -592,9 +592,11 @@ class EnvironmentLighting:
         num, den = 0.0, 0.0
         draw = _ggx_sample if lobe == "ggx" else _lobe_sample
         for j in range(M):
-            w, weight = draw(j, sub, S, M, 0.0, 0.5 / M, e_s, n, t, b, n_geo, v)
+            w, weight = draw(_draw_index(j, M, T), sub, S, M, 0.0, 0.5 / M, e_s, n, t, b, n_geo, v)
             num = num + weight * self._prefiltered_trilinear(self.env.to_local(w), log_read)
             den = den + weight
+            if _batch_ends(j, M):
+                dr.eval(num, den)
         nv = dr.dot(n, v)
         albedo = self._albedo(dr.log2(dr.fmax(e, 1.0)), dr.clip(nv, 0.0, 1.0))
         return dr.select((nv > 0) & (den > 0), num * (albedo * ks) / dr.maximum(den, 1e-20), 0.0)
@@ -670,10 +672,32 @@ class EnvironmentLighting:
         e = shininess
         total = 0.0
         for j in range(M):
-            w, weight = _lobe_sample(j, sub, S, M, s1, s2, e, n, t, b, n_geo, v)
+            w, weight = _lobe_sample(_draw_index(j, M, T), sub, S, M, s1, s2, e, n, t, b, n_geo, v)
             total = total + weight * sky.eval_local(self.env.to_local(w))
+            if _batch_ends(j, M):
+                dr.eval(total)
         weight = ks * (e + 8.0) / (e + 1.0) / M
         return dr.select(dr.dot(n, v) > 0, total * weight, 0.0)
+
+
+# The glossy terms' draws are unrolled into the shading kernel; beyond this many, they are
+# summed in kernels of this many draws each, all alike (the draw's index an opaque input). One
+# kernel of M draws makes LLVM's register allocation superlinear in M: on an AVX2 machine (16
+# vector registers) 1024 quadrature draws of a 32^2 image compiled for over 15 minutes, and the
+# tests' 64-draw kernels took 157 s to build where batches of 16 took 68 s. (The defaults' 12
+# draws are one kernel, as before.)
+UNROLLED_DRAWS = 16
+
+
+def _draw_index(j, M, T):
+    """Draw j's index: a literal where the draws are unrolled in one kernel, else an opaque
+    Float, so that every batch's kernel is the same one (compiled once, replayed)."""
+    return j if M <= UNROLLED_DRAWS else dr.opaque(T.Float, j)
+
+
+def _batch_ends(j, M):
+    """Whether draw j ends a batch of UNROLLED_DRAWS (only where there is more than one)."""
+    return M > UNROLLED_DRAWS and (j + 1) % UNROLLED_DRAWS == 0
 
 
 def _lobe_sample(j, sub, S, M, shift1, shift2, e, n, t, b, n_geo, v):
