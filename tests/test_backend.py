@@ -61,8 +61,9 @@ def test_cli_refuses_a_preset_old_llvm(tmp_path):
 
 def test_aligned_float_is_read_by_aligned_loads(T, capfd):
     """A numpy slice off a 64-byte boundary, through aligned_float, keeps its values and is read
-    by 64-byte aligned vector loads: the kernel's code (and so its cache entry) does not depend on
-    where numpy placed the array (README: why the turntable's fits paid ~20 s twice)."""
+    by whole-vector aligned loads (64 bytes on AVX-512, 32 on AVX2): the kernel's code (and so
+    its cache entry) does not depend on where numpy placed the array (README: why the
+    turntable's fits paid ~20 s twice)."""
     import re
     import drjit as dr
     import numpy as np
@@ -82,5 +83,7 @@ def test_aligned_float_is_read_by_aligned_loads(T, capfd):
         dr.set_flag(dr.JitFlag.PrintIR, False)
         dr.set_log_level(level)
     ir = "".join(capfd.readouterr())
-    aligns = re.findall(r"load <\d+ x float>, ptr %\w+, align (\d+)", ir)
-    assert aligns and set(aligns) == {"64"}, aligns
+    # a whole vector's alignment: 64 bytes on AVX-512 (16 lanes), 32 on AVX2 (8); 4 if unaligned
+    loads = re.findall(r"load <(\d+) x float>, ptr %\w+, align (\d+)", ir)
+    assert loads and {int(align) for _, align in loads} == {4 * int(lanes) for lanes, _ in loads} \
+        and min(int(lanes) for lanes, _ in loads) >= 8, loads

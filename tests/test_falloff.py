@@ -78,11 +78,16 @@ def test_falloff_is_smooth_through_its_knots_and_finite_at_grazing(T):
 def test_knot_gradients_match_finite_differences(T64, env):
     T = T64
     base = np.linspace(0.3, 1.0, FALLOFF_KNOTS)
-    f = lambda x: float(_functional(T, _scene(T, env, [T.Float(float(c)) for c in x]))[0])
-    knots = [T.Float(float(c)) for c in base]
+    # the knots opaque (a literal is folded into the kernels, compiled anew at every step) and
+    # spread to the frame's 12 x 12 lanes, as a fit spreads its material (a scalar read by wide
+    # expressions costs the backward pass a reduction kernel per use: 199 kernels)
+    lanes = dr.zeros(T.UInt, 12 * 12)
+    spread = lambda values: [dr.gather(T.Float, v, lanes) for v in values]
+    f = lambda x: float(_functional(T, _scene(T, env, spread(dr.opaque(T.Float, float(c)) for c in x)))[0])
+    knots = [dr.opaque(T.Float, float(c)) for c in base]
     for k in knots:
         dr.enable_grad(k)
-    dr.backward(_functional(T, _scene(T, env, knots)))
+    dr.backward(_functional(T, _scene(T, env, spread(knots))))
     grad = np.array([float(dr.grad(k)[0]) for k in knots])
     assert np.all(np.isfinite(grad)) and np.abs(grad).max() > 0
     for i in (0, FALLOFF_KNOTS // 2, FALLOFF_KNOTS - 1):        # grazing, middle, normal incidence
