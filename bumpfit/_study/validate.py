@@ -25,6 +25,13 @@ def _stats(err):
     return {"mean_deg": float(np.mean(err)), "p99_deg": float(np.percentile(err, 99)), "max_deg": float(np.max(err))}
 
 
+def _opaque(T, *values):
+    """The sweep's numbers as opaque Dr.Jit scalars: as literals they are folded into the
+    kernels, and every amplitude and frequency compiled its own (966 kernels, 42 s of builds
+    for `--quick` on an AVX2 machine)."""
+    return [dr.opaque(T.Float, float(v)) for v in values]
+
+
 def _uv(T, band, n=4096, seed=0):
     rng = np.random.default_rng(seed)
     lo, hi = BANDS.get(band, (0.0, 1.0)) if band else (0.0, 1.0)
@@ -48,7 +55,7 @@ def sweep_models(T, T64, amplitudes, frequencies, precisions=("float64", "float3
                 sp = surface.point(uv, A)
                 for a in amplitudes:
                     for k in frequencies:
-                        bump = SineBump(a, k_u=k, k_v=k / 2)
+                        bump = SineBump(*_opaque(A, a, k, k / 2))
                         d, d_u, d_v = bump.eval(uv)
                         normals = {m: _np3(perturbed_normal(m, sp, d, d_u, d_v, surface.orientation)[0])
                                    for m in ("exact", "tangent", "lecture")}
@@ -133,7 +140,7 @@ def sweep_schemes(T64, amplitude, grid=(64, 128), frequencies=(1, 2, 4, 8, 16, 3
     sp = sphere.point(uv, T64)
     rows = []
     for k in frequencies:
-        bump = SineBump(amplitude, k_u=k, k_v=0)
+        bump = SineBump(*_opaque(T64, amplitude, k, 0.0))
         ref = _np3(perturbed_normal("exact", sp, *bump.eval(uv), sphere.orientation)[0])
         cu = (np.arange(W) + 0.5) / W
         samples = np.tile(np.sin(2 * np.pi * k * cu), (H, 1))
