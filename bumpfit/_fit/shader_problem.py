@@ -192,6 +192,23 @@ def _broadcast(v, width, T):
     return dr.gather(type(v), v, dr.zeros(T.UInt, width))
 
 
+def _opaque_material(m, T):
+    """The material with its numbers (a fitted albedo, ks, shininess, index, falloff) as opaque
+    Dr.Jit scalars: as literals they are folded into the unfrozen renders' kernels, which then
+    compile anew for every fitted value (a fit's final renders took ~30 s of its 72 s on an
+    AVX2 machine, cached or not)."""
+    from dataclasses import fields
+    # a zero stays a literal: the shader leaves out a term whose weight is a literal zero (ks, kr)
+    number = lambda v: isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and v != 0
+    opaque = lambda v: dr.opaque(T.Float, float(v)) if number(v) else v
+    changes = {f.name: opaque(getattr(m, f.name)) for f in fields(m) if number(getattr(m, f.name))}
+    if isinstance(m.albedo, (list, tuple, np.ndarray)) and np.ndim(m.albedo) == 1:
+        changes["albedo"] = T.Array3(*(dr.opaque(T.Float, float(c)) for c in m.albedo))
+    if isinstance(m.falloff, (list, tuple)):
+        changes["falloff"] = [opaque(k) for k in m.falloff]
+    return replace(m, **changes) if changes else m
+
+
 def _spread(scene, width, T):
     """The scene with its material's Dr.Jit scalars (fitted ks, shininess, index, albedo) and the
     environment's fitted scale spread to the lanes once: each use of a one-element
@@ -376,7 +393,8 @@ class ShaderProblem(Objective):
             if not picked:
                 continue
             hits = self.view_hits(v)
-            scene = _spread(self._with(v, values, shape, material, env_scale), dr.width(hits.hit), self.T)
+            scene = self._with(v, values, shape, material, env_scale)
+            scene = _spread(replace(scene, material=_opaque_material(scene.material, self.T)), dr.width(hits.hit), self.T)
             imgs = render(scene, normal_model=self.cfg.normal_model, scheme=self.cfg.scheme,
                           lights=[light for _, light in picked], hits=hits, T=self.T, env_options=self.cfg.env)
             for (k, _), img in zip(picked, imgs):
