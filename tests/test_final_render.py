@@ -25,15 +25,17 @@ def _scene(T, albedo):
 
 
 def _rendered(scene, T):
-    """The image, and whether every kernel it launched was one already compiled in this process."""
+    """The image, and the hashes of the kernels it launched (the same code, the same hash: a
+    kernel built once in this process, or read from the disk cache, is replayed)."""
     dr.kernel_history()                 # (clears it)
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     try:
         image = to_numpy(render(scene, T=T)[0], scene.camera)
     finally:
         dr.set_flag(dr.JitFlag.KernelHistory, False)
-    launched = [k for k in dr.kernel_history() if k.get("type") == dr.KernelType.JIT]
-    return image, bool(launched) and all(k["cache_hit"] for k in launched)
+    hashes = {k["hash"] for k in dr.kernel_history() if k.get("type") == dr.KernelType.JIT}
+    assert hashes
+    return image, hashes
 
 
 def test_a_material_made_opaque_renders_the_same_and_compiles_once(T):
@@ -42,13 +44,13 @@ def test_a_material_made_opaque_renders_the_same_and_compiles_once(T):
     assert isinstance(opaque.ks, dr.ArrayBase) and isinstance(opaque.albedo, dr.ArrayBase)
     assert all(isinstance(k, dr.ArrayBase) for k in opaque.falloff)
     assert opaque.kr == 0.0 and not isinstance(opaque.kr, dr.ArrayBase)      # a zero term stays left out
-    literal_image, _ = _rendered(scene, T)
-    image, _ = _rendered(replace(scene, material=_opaque_material(scene.material, T)), T)
+    literal_image, literal_kernels = _rendered(scene, T)
+    image, kernels = _rendered(replace(scene, material=_opaque_material(scene.material, T)), T)
     np.testing.assert_allclose(image, literal_image, rtol=1e-5, atol=1e-7)
-    # another fitted albedo: the opaque material's kernels are the ones already built ...
+    # another fitted albedo: the opaque material's kernels are the ones it already ran ...
     other = _scene(T, (0.61, 0.43, 0.27))
-    _, reused = _rendered(replace(other, material=_opaque_material(other.material, T)), T)
-    assert reused
-    # ... where the literal one's are new (what the test would miss if it could not fail)
-    _, reused_literal = _rendered(other, T)
-    assert not reused_literal
+    _, other_kernels = _rendered(replace(other, material=_opaque_material(other.material, T)), T)
+    assert other_kernels <= kernels
+    # ... where the literal one's are other code (what the test would miss if it could not fail)
+    _, other_literal_kernels = _rendered(other, T)
+    assert not other_literal_kernels <= literal_kernels
