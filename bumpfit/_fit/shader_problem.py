@@ -203,7 +203,7 @@ def _opaque_material(m, T):
     opaque = lambda v: dr.opaque(T.Float, float(v)) if number(v) else v
     changes = {f.name: opaque(getattr(m, f.name)) for f in fields(m) if number(getattr(m, f.name))}
     if isinstance(m.albedo, (list, tuple, np.ndarray)) and np.ndim(m.albedo) == 1:
-        changes["albedo"] = T.Array3(*(dr.opaque(T.Float, float(c)) for c in m.albedo))
+        changes["albedo"] = _opaque3(m.albedo, T)
     if isinstance(m.falloff, (list, tuple)):
         changes["falloff"] = [opaque(k) for k in m.falloff]
     return replace(m, **changes) if changes else m

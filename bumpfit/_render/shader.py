@@ -211,7 +211,7 @@ def render(scene, *, normal_model="tangent", scheme="bilinear", normalizer=None,
         # the normal and the room's light, shared by every image, evaluated once: otherwise each
         # image's kernel computes (and compiles) them again, and the room's term is large (~5 s
         # a kernel to build on an AVX2 machine, for every light)
-        dr.eval(normal, env) if env is not None else dr.eval(normal)
+        dr.eval(normal, env)            # (env None: no room, nothing more to evaluate)
     images = []
     for k, light in enumerate(lights or [None]):
         radiance = shade(scene, hits, normal, light, T) if light is not None else dr.zeros(T.Array3, dr.width(normal.x))
