@@ -27,6 +27,10 @@ def test_bench_quick_structure(tmp_path, capsys):
     assert any(name.startswith("peer: photometric stereo") for name in res["fit_summary"])
     assert set(res["scaling_exponents"]) == set(res["work_exponents"]) == {"pixels", "lights", "texels"}
     assert 0 < res["throughput"]["fraction_of_fma_peak_forward"] < 1
+    # the ceiling is the best of its independent-chain readings (one chain reads the fma's latency)
+    ceiling = res["ceiling"]
+    assert ceiling["fma_gflops"] == max(ceiling["by_chains"].values())
+    assert str(ceiling["chains"]) in ceiling["by_chains"] and "1" in ceiling["by_chains"]
     assert "height error ratio" in (out / "bench.md").read_text()
 
 

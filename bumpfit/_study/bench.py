@@ -370,24 +370,38 @@ def scaling_exponent(xs, ts, fit_from):
 
 # --- 5. the machine's ceiling ---------------------------------------------------------------------
 
-def ceiling(T, quick):
-    n, chain = (1 << 20), (64 if quick else 256)
-    rng = np.random.default_rng(0)
-    x0 = T.Float(rng.uniform(0.0, 0.5, n).astype(np.float32))
-    c = T.Float(rng.uniform(0.1, 0.2, n).astype(np.float32))
-    dr.make_opaque(x0, c)
+# independent fma chains per lane tried for the ceiling: one chain is bound by the fma's latency
+# (4-5 cycles), not its throughput; a 2-core EPYC (AVX2) read 31.9 GFLOP/s with one chain and
+# 182 with 8 (12: 183, 16: 128, its 16 vector registers spilled), so the ceiling is the best
+CEILING_CHAINS = (1, 4, 8, 12, 16)
 
-    def fma_chain():
-        # y <- y * y + c: each step depends on the last and, unlike y * 0.999 + 0.001 with
-        # literal constants, cannot be folded by fast-math reassociation
-        y = T.Float(x0)
-        for _ in range(chain):
-            y = dr.fma(y, y, c)
-        dr.eval(y)
-        return y
-    first, med, _ = timed(fma_chain)
-    return {"fma_gflops": 2 * chain * n / med / 1e9, "first_call_s": first, "median_s": med, "elements": n,
-            "chain": chain}
+
+def ceiling(T, quick):
+    """The machine's fma throughput (GFLOP/s): ``steps`` dependent fmas on each of ``chains``
+    independent values per lane, best over CEILING_CHAINS (enough independent chains hide the
+    fma's latency; too many spill registers). Returns the best and every count's reading."""
+    n, steps = 1 << 20, (64 if quick else 256)
+    rng = np.random.default_rng(0)
+    c = T.Float(rng.uniform(0.1, 0.2, n).astype(np.float32))
+    dr.make_opaque(c)
+    readings = {}
+    for chains in CEILING_CHAINS:
+        x0 = [T.Float(rng.uniform(0.0, 0.5, n).astype(np.float32)) for _ in range(chains)]
+        dr.make_opaque(*x0)
+
+        def fma_chains():
+            # y <- y * y + c: each step depends on the last and, unlike y * 0.999 + 0.001 with
+            # literal constants, cannot be folded by fast-math reassociation
+            ys = [T.Float(x) for x in x0]
+            for _ in range(steps):
+                ys = [dr.fma(y, y, c) for y in ys]
+            dr.eval(ys)
+            return ys
+        first, med, _ = timed(fma_chains)
+        readings[chains] = {"fma_gflops": 2 * steps * chains * n / med / 1e9, "first_call_s": first, "median_s": med}
+    best = max(readings, key=lambda k: readings[k]["fma_gflops"])
+    return dict(readings[best], chains=best, elements=n, steps=steps,
+                by_chains={str(k): v["fma_gflops"] for k, v in readings.items()})
 
 
 def shader_throughput(T, peak_gflops, quick):
@@ -489,7 +503,7 @@ def _markdown(res):
              f"| the recipe reaching bumpfit's final error ({r['bumpfit_final_error']:.4f}) | {'yes' if r['recipe_reaches_bumpfit_final_error'] else 'never (it plateaus)'} |",
              f"| shader vs Mitsuba at equal image error | {res['forward_equal_error']} |",
              f"| the same under environment light (embedded sky, glossy orange) | {res['environment_equal_error']} |",
-             f"| shader throughput vs the measured FMA ceiling ({c['fma_gflops']:.1f} GFLOP/s) | {100 * th['fraction_of_fma_peak_forward_kernel']:.1f}% forward in its kernels' execution time ({100 * th['fraction_of_fma_peak_forward']:.1f}% of wall time; flops counted in the kernels' IR: {th['forward_flops_per_pixel_light']:.0f} per pixel-light); {th['pixel_light_evals_per_s_forward'] / 1e6:.1f} M pixel-light evaluations/s; {th['pixel_light_evals_per_s_forward_backward'] / 1e6:.1f} M/s forward+backward) |",
+             f"| shader throughput vs the measured FMA ceiling ({c['fma_gflops']:.1f} GFLOP/s, {c['chains']} independent fma chains a lane; one chain: {c['by_chains']['1']:.1f}) | {100 * th['fraction_of_fma_peak_forward']:.1f}% forward in wall time ({100 * th['fraction_of_fma_peak_forward_kernel']:.1f}% of its kernels' execution time as Dr.Jit's kernel history records it; flops counted in the kernels' IR: {th['forward_flops_per_pixel_light']:.0f} per pixel-light); {th['pixel_light_evals_per_s_forward'] / 1e6:.1f} M pixel-light evaluations/s; {th['pixel_light_evals_per_s_forward_backward'] / 1e6:.1f} M/s forward+backward) |",
              "", "| method | height RMSE / spread | normal MAE (deg) | seconds | iterations |", "|---|---|---|---|---|"]
     for name, s in res["fit_summary"].items():
         nm = s.get("normal_mae_deg")
