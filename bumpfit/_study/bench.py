@@ -304,28 +304,33 @@ def ir_flops_per_lane(ir: str):
     return sum(FLOP_WEIGHTS[k] * v for k, v in counts.items()), counts
 
 
-def kernel_flops(fn):
-    """Run ``fn`` once with Dr.Jit's kernel history on: (total flops, kernel seconds, launches),
+def kernel_flops(fn, repeats=1):
+    """Run ``fn`` with Dr.Jit's kernel history on: (total flops, kernel seconds, launches),
     flops per kernel = its IR's flops per lane x its lanes, kernel seconds as Dr.Jit measured them
-    (execution only: no tracing, compilation or Python)."""
-    dr.sync_thread()
-    dr.kernel_history()                     # drop what came before
-    dr.set_flag(dr.JitFlag.KernelHistory, True)
-    try:
-        fn()
+    (execution only: no tracing, compilation or Python), their median over ``repeats`` runs (one
+    run of a few small kernels read 2.3x its timed median once on a noisy VM)."""
+    runs = []
+    for _ in range(repeats):
         dr.sync_thread()
-        history = dr.kernel_history()
-    finally:
-        dr.set_flag(dr.JitFlag.KernelHistory, False)
-    flops, seconds, launches = 0.0, 0.0, 0
-    for k in history:
-        if k.get("type") != dr.KernelType.JIT or "ir" not in k:
-            continue
-        per_lane, _ = ir_flops_per_lane(k["ir"].getvalue())
-        flops += per_lane * k["size"]
-        seconds += k["execution_time"] / 1e3
-        launches += 1
-    return flops, seconds, launches
+        dr.kernel_history()                     # drop what came before
+        dr.set_flag(dr.JitFlag.KernelHistory, True)
+        try:
+            fn()
+            dr.sync_thread()
+            history = dr.kernel_history()
+        finally:
+            dr.set_flag(dr.JitFlag.KernelHistory, False)
+        flops, seconds, launches = 0.0, 0.0, 0
+        for k in history:
+            if k.get("type") != dr.KernelType.JIT or "ir" not in k:
+                continue
+            per_lane, _ = ir_flops_per_lane(k["ir"].getvalue())
+            flops += per_lane * k["size"]
+            seconds += k["execution_time"] / 1e3
+            launches += 1
+        runs.append((flops, seconds, launches))
+    flops, _, launches = runs[-1]
+    return flops, float(np.median([seconds for _, seconds, _ in runs])), launches
 
 
 def _variant():
@@ -412,7 +417,7 @@ def shader_throughput(T, peak_gflops, quick):
     first_f, med_f, _ = timed(lambda: _forward_only(T, image, lights))
     first_b, med_b = iteration_cost(T, image, lights, (64, 128))
     evals = image * image * lights
-    flops, kernel_s, launches = kernel_flops(lambda: _forward_only(T, image, lights))
+    flops, kernel_s, launches = kernel_flops(lambda: _forward_only(T, image, lights), repeats=REPEATS)
     return {"pixel_light_evals_per_s_forward": evals / med_f, "pixel_light_evals_per_s_forward_backward": evals / med_b,
             "forward_flops_ir": flops, "forward_flops_per_pixel_light": flops / evals,
             "forward_kernel_launches": launches, "forward_kernel_s": kernel_s,
