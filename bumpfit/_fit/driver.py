@@ -174,6 +174,9 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                     start_it, adam_state = warmup, warmed_adam
                 choose_lobe = False
             grads = partial_context(gradient_function(objective, freeze=problem.freezable), (problem, param, mparam))
+            # the first call traces the loss and compiles its kernels (~30 s on a 2-core AVX2
+            # machine with an empty kernel cache, README): say so while the bar stands still
+            bar.set_postfix_str(f"{shape[0]}x{shape[1]}: first call (tracing, compiling)")
             if cfg.optimizer == "adam":
                 # the material alone for at most half of Adam's share: the height moves with it after
                 adam_iters, warmup = cfg.adam_share(s)
@@ -324,6 +327,7 @@ def _choose_lobe(objective, problem, param, x, material_param, cfg, n_iters, T, 
     for lobe in LOBES:
         mparam = material_param(lobe)
         grads = partial_context(gradient_function(objective, freeze=problem.freezable), (problem, param, mparam))
+        bar.set_postfix_str(f"lobe {lobe}: first call (tracing, compiling)")
         rows, final = [], {}
 
         def record(it, loss, height_of):

@@ -310,7 +310,7 @@ def kernel_flops(fn, repeats=1):
     (execution only: no tracing, compilation or Python), their median over ``repeats`` runs (one
     run of a few small kernels read 2.3x its timed median once on a noisy VM)."""
     runs = []
-    for _ in range(repeats):
+    for run in range(repeats):
         dr.sync_thread()
         dr.kernel_history()                     # drop what came before
         dr.set_flag(dr.JitFlag.KernelHistory, True)
@@ -324,8 +324,9 @@ def kernel_flops(fn, repeats=1):
         for k in history:
             if k.get("type") != dr.KernelType.JIT or "ir" not in k:
                 continue
-            per_lane, _ = ir_flops_per_lane(k["ir"].getvalue())
-            flops += per_lane * k["size"]
+            if run + 1 == repeats:              # the same kernels every run: count them once
+                per_lane, _ = ir_flops_per_lane(k["ir"].getvalue())
+                flops += per_lane * k["size"]
             seconds += k["execution_time"] / 1e3
             launches += 1
         runs.append((flops, seconds, launches))
@@ -414,10 +415,10 @@ def shader_throughput(T, peak_gflops, quick):
     iteration), and the forward kernels' flops (counted in their IR, kernel_flops) per second
     of kernel execution and of wall time, against the FMA ceiling measured in the same run."""
     image, lights = (128, 8) if quick else (256, 8)
-    first_f, med_f, _ = timed(lambda: _forward_only(T, image, lights))
+    first_f, med_f, _ = timed(lambda: _forward_only(T, image, lights), repeats=ITERATION_REPEATS)
     first_b, med_b = iteration_cost(T, image, lights, (64, 128))
     evals = image * image * lights
-    flops, kernel_s, launches = kernel_flops(lambda: _forward_only(T, image, lights), repeats=REPEATS)
+    flops, kernel_s, launches = kernel_flops(lambda: _forward_only(T, image, lights), repeats=ITERATION_REPEATS)
     return {"pixel_light_evals_per_s_forward": evals / med_f, "pixel_light_evals_per_s_forward_backward": evals / med_b,
             "forward_flops_ir": flops, "forward_flops_per_pixel_light": flops / evals,
             "forward_kernel_launches": launches, "forward_kernel_s": kernel_s,
