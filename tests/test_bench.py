@@ -87,3 +87,15 @@ def test_iteration_work_is_affine_in_lanes_and_lights(T):
     per_light, shared = np.polyfit(lights, by_lights, 1)
     assert np.allclose(np.polyval([per_light, shared], lights), by_lights, rtol=1e-9)
     assert shared > per_light > 0
+
+
+def test_scaling_sizes_are_timed_in_turn():
+    """The scaling exponents are ratios between sizes, so the sizes are timed interleaved (each
+    round takes every size in turn), not one after another: a drifting machine then reads the
+    same drift into every size. One median per size comes back."""
+    from bumpfit._study.bench import interleaved_medians
+    calls = []
+    steps = [lambda k=k: calls.append(k) for k in range(3)]
+    meds = interleaved_medians(steps, rounds=4, per_round=2)
+    assert len(meds) == 3 and all(m >= 0 for m in meds)
+    assert calls == [0, 0, 1, 1, 2, 2] * 4

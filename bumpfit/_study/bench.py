@@ -24,6 +24,7 @@ from .._scene.scene import Camera, Material, Scene, rotating_light
 
 REPEATS = 5
 ITERATION_REPEATS = 31     # an iteration takes 0.2-3 ms here: five of them make a noisy median
+INTERLEAVED_ROUNDS = 5     # the scaling sweeps' sizes are timed in turn, this many rounds
 FIT_SUPERSAMPLE = 8        # the fits' sub-samples per pixel side (see fitting)
 TARGET_SAMPLER = "multijitter"   # the fit targets' Mitsuba sampler (see fitting)
 
@@ -258,18 +259,39 @@ def iteration_cost(T, image, lights, texels, memory=False, frozen=True):
     """(first, median) seconds of one fit iteration (all lights rendered + backward), as the fit
     runs it (its value-and-gradient frozen by default: replays skip Python's tracing); with
     ``memory`` also Dr.Jit's peak allocation (MB) from building the problem to the last repeat."""
-    from .._fit.objective import gradient_function
     backend = dr.JitBackend.CUDA if _variant().startswith("cuda") else dr.JitBackend.LLVM
     if memory:
         dr.sync_thread()
         dr.flush_malloc_cache()
         dr.detail.malloc_clear_statistics()
-    problem, objective, x = _iteration_problem(T, image, lights, texels)
-    step = _iteration_step(gradient_function(objective, freeze=frozen and problem.freezable), problem, x)
+    step = iteration_step(T, image, lights, texels, frozen)
     first, med, _ = timed(step, repeats=ITERATION_REPEATS)
     if memory:
         return first, med, dr.detail.malloc_watermark(backend) / 2 ** 20
     return first, med
+
+
+def iteration_step(T, image, lights, texels, frozen=True):
+    """One fit iteration at a size, as a function (not yet called: its first call records)."""
+    from .._fit.objective import gradient_function
+    problem, objective, x = _iteration_problem(T, image, lights, texels)
+    return _iteration_step(gradient_function(objective, freeze=frozen and problem.freezable), problem, x)
+
+
+def interleaved_medians(steps, rounds=INTERLEAVED_ROUNDS, per_round=ITERATION_REPEATS // INTERLEAVED_ROUNDS + 1):
+    """Median seconds of each of ``steps`` (called once before), timed in ``rounds`` rounds that
+    take each step in turn: on a VM whose speed drifts by up to 2x within minutes, sizes timed
+    one after another read the drift into their ratio (three bench runs read the lights'
+    exponent 0.59, 0.84 and 0.89); interleaved, every size samples the same stretch of time."""
+    times = [[] for _ in steps]
+    for _ in range(rounds):
+        for i, step in enumerate(steps):
+            for _ in range(per_round):
+                t0 = time.perf_counter()
+                step()
+                dr.sync_thread()
+                times[i].append(time.perf_counter() - t0)
+    return [float(np.median(t)) for t in times]
 
 
 def iteration_flops(T, image, lights, texels):
@@ -350,15 +372,24 @@ def scaling(T, quick):
               "texels": [((128, 8, (h, 2 * h)), 2 * h * h) for h in ((16, 64, 256) if quick else (16, 32, 64, 128, 256))]}
     rows, exps, work = [], {}, {}
     for axis, configs in sweeps.items():
-        xs, ts, fs = [], [], []
+        xs, fs, axis_rows = [], [], []
         for (image, lights, texels), x in configs:
+            # each size alone first, for its first call and its peak memory
             first, med, mem = iteration_cost(T, image, lights, texels, memory=True)
             flops = iteration_flops(T, image, lights, texels)
-            rows.append({"axis": axis, "x": x, "image": image, "lights": lights, "texels": f"{texels[0]}x{texels[1]}",
-                         "first_call_s": first, "median_s": med, "peak_drjit_mb": mem, "mflop": flops / 1e6})
+            axis_rows.append({"axis": axis, "x": x, "image": image, "lights": lights, "texels": f"{texels[0]}x{texels[1]}",
+                              "first_call_s": first, "median_s_alone": med, "peak_drjit_mb": mem, "mflop": flops / 1e6})
             xs.append(x)
-            ts.append(med)
             fs.append(flops)
+        # then the axis's sizes timed together, interleaved: the exponents are ratios between them
+        steps = [iteration_step(T, image, lights, texels) for (image, lights, texels), _ in configs]
+        for step in steps:
+            step()
+        ts = interleaved_medians(steps)
+        del steps
+        for row, med in zip(axis_rows, ts):
+            row["median_s"] = med
+        rows += axis_rows
         exps[axis] = scaling_exponent(xs, ts, SCALING_FIT_FROM[axis])
         work[axis] = scaling_exponent(xs, fs, SCALING_FIT_FROM[axis])
     return rows, exps, work
