@@ -4,6 +4,7 @@ are reported apart from the median of at least five steady-state repeats."""
 
 from __future__ import annotations
 
+import gc
 import math
 import platform
 import re
@@ -278,12 +279,18 @@ def iteration_step(T, image, lights, texels, frozen=True):
     return _iteration_step(gradient_function(objective, freeze=frozen and problem.freezable), problem, x)
 
 
-def interleaved_medians(steps, rounds=INTERLEAVED_ROUNDS, per_round=ITERATION_REPEATS // INTERLEAVED_ROUNDS + 1):
-    """Median seconds of each of ``steps`` (called once before), timed in ``rounds`` rounds that
+def interleaved_medians(steps, rounds=INTERLEAVED_ROUNDS, per_round=ITERATION_REPEATS // INTERLEAVED_ROUNDS + 1,
+                        warm_up=False):
+    """Median seconds of each of ``steps`` (each called once, untimed, first if ``warm_up``: a
+    frozen step's first call records), timed in ``rounds`` rounds that
     take each step in turn: on a VM whose speed drifts by up to 2x within minutes, sizes timed
     one after another read the drift into their ratio (three bench runs read the lights'
     exponent 0.59, 0.84 and 0.89); interleaved, every size samples the same stretch of time."""
     times = [[] for _ in steps]
+    if warm_up:
+        for step in steps:
+            step()
+        dr.sync_thread()
     for _ in range(rounds):
         for i, step in enumerate(steps):
             for _ in range(per_round):
@@ -383,10 +390,9 @@ def scaling(T, quick):
             fs.append(flops)
         # then the axis's sizes timed together, interleaved: the exponents are ratios between them
         steps = [iteration_step(T, image, lights, texels) for (image, lights, texels), _ in configs]
-        for step in steps:
-            step()
-        ts = interleaved_medians(steps)
+        ts = interleaved_medians(steps, warm_up=True)
         del steps
+        gc.collect()        # the frozen steps sit in cycles: freed now, or the next axis's peaks include them
         for row, med in zip(axis_rows, ts):
             row["median_s"] = med
         rows += axis_rows
