@@ -281,11 +281,11 @@ def iteration_step(T, image, lights, texels, frozen=True):
 
 def interleaved_medians(steps, rounds=INTERLEAVED_ROUNDS, per_round=ITERATION_REPEATS // INTERLEAVED_ROUNDS + 1,
                         warm_up=False):
-    """Median seconds of each of ``steps`` (each called once, untimed, first if ``warm_up``: a
-    frozen step's first call records), timed in ``rounds`` rounds that
-    take each step in turn: on a VM whose speed drifts by up to 2x within minutes, sizes timed
-    one after another read the drift into their ratio (three bench runs read the lights'
-    exponent 0.59, 0.84 and 0.89); interleaved, every size samples the same stretch of time."""
+    """Median seconds of each of ``steps``, timed in ``rounds`` rounds that take each step in
+    turn (with ``warm_up``, each called once first, untimed: a frozen step's first call records).
+    On a VM whose speed drifts by up to 2x within minutes, sizes timed one after another read
+    the drift into their ratio (three bench runs read the lights' exponent 0.59, 0.84 and 0.89);
+    interleaved, every size samples the same stretch of time (two runs: 0.69, 0.73)."""
     times = [[] for _ in steps]
     if warm_up:
         for step in steps:
