@@ -129,6 +129,16 @@ def array_namespace(double: bool = False):
         UInt=mod.UInt, Int=mod.Int, Bool=mod.Bool, double=double)
 
 
+def opaque3(value, T):
+    """An opaque Dr.Jit Array3 from a 3-sequence or a scalar (broadcast): a kernel input, not a
+    literal folded into the kernel's code, so that a new value reuses the compiled kernel."""
+    import drjit as dr
+    import numpy as np
+    v = T.Array3(*(float(c) for c in np.broadcast_to(np.asarray(value, float), 3)))
+    dr.make_opaque(v)
+    return v
+
+
 def aligned_float(T, values):
     """A Dr.Jit Float over a 64-byte aligned float32 copy of ``values`` (numpy). Dr.Jit maps
     numpy memory without copying, and the CPU backend compiles a kernel for the alignment of

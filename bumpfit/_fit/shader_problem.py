@@ -20,25 +20,19 @@ from .._render.env_lighting import lighting_of
 from .._render.shader import Hits, environment_term, render, shade, shade_normals, to_numpy, trace
 from .._scene.height import HeightField
 from .._scene.scene import DirectionalLight, PointLight
-from .._base.backend import aligned_float
+from .._base.backend import aligned_float, opaque3
 from .._base.errors import BumpfitError
 from .config import FitConfig
 from .objective import Objective, _residual_loss
 from .observe import observed_mask
 
 
-def _opaque3(value, T):
-    v = T.Array3(*(float(c) for c in np.broadcast_to(np.asarray(value, float), 3)))
-    dr.make_opaque(v)
-    return v
-
-
 def device_light(light, T):
     """The light with its vectors as opaque device values (kernel inputs, not literals)."""
     if isinstance(light, PointLight):
-        return PointLight(position=_opaque3(light.position, T), intensity=_opaque3(light.intensity, T))
+        return PointLight(position=opaque3(light.position, T), intensity=opaque3(light.intensity, T))
     if isinstance(light, DirectionalLight):
-        return DirectionalLight(direction=_opaque3(light.direction, T), irradiance=_opaque3(light.irradiance, T))
+        return DirectionalLight(direction=opaque3(light.direction, T), irradiance=opaque3(light.irradiance, T))
     return light
 
 
@@ -203,7 +197,7 @@ def _opaque_material(m, T):
     opaque = lambda v: dr.opaque(T.Float, float(v)) if number(v) else v
     changes = {f.name: opaque(getattr(m, f.name)) for f in fields(m) if number(getattr(m, f.name))}
     if isinstance(m.albedo, (list, tuple, np.ndarray)) and np.ndim(m.albedo) == 1:
-        changes["albedo"] = _opaque3(m.albedo, T)
+        changes["albedo"] = opaque3(m.albedo, T)
     if isinstance(m.falloff, (list, tuple)):
         changes["falloff"] = [opaque(k) for k in m.falloff]
     return replace(m, **changes) if changes else m

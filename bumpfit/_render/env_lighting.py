@@ -41,6 +41,7 @@ from dataclasses import astuple, dataclass
 import drjit as dr
 import numpy as np
 
+from .._base.backend import opaque3
 from .._base.errors import BumpfitError
 from .._scene.environment import LatLongEnvironment, latlong_bilinear, latlong_directions, latlong_solid_angles
 from .._scene.scene import DirectionalLight
@@ -443,12 +444,6 @@ def downsample_latlong(radiance, rows):
 
 # --- the lighting object ------------------------------------------------------------------------
 
-def _opaque3(v, T):
-    a = T.Array3(*(float(c) for c in v))
-    dr.make_opaque(a)
-    return a
-
-
 class EnvironmentLighting:
     """An environment's suns, diffuse sky and glossy sky, ready for the shader."""
 
@@ -473,7 +468,7 @@ class EnvironmentLighting:
         self.irradiance_coefficients = coeffs * np.asarray(bands)[:, None]      # A_l L_lm, (K, 3)
         self.sh_used = [k for k, a in enumerate(bands) if a != 0]              # odd bands > 1 vanish
         self.sh_band = [l for l in range(options.sh_order + 1) for _ in range(2 * l + 1)]
-        self.sh = [_opaque3(self.irradiance_coefficients[k], self.T) for k in self.sh_used]
+        self.sh = [opaque3(self.irradiance_coefficients[k], self.T) for k in self.sh_used]
         self.sky = sky
         self._glossy = {}
         self.glossy_sky = self.glossy_map(options.glossy_rows or 64) if options.glossy == "quadrature" else None
@@ -495,7 +490,7 @@ class EnvironmentLighting:
         depend on the environment's rotation."""
         self.env = env
         self.sun_directions = [env.rotation @ d for d in self.sun_local]      # world frame
-        self.suns = [DirectionalLight(direction=_opaque3(d, self.T), irradiance=_opaque3(e, self.T))
+        self.suns = [DirectionalLight(direction=opaque3(d, self.T), irradiance=opaque3(e, self.T))
                      for d, e in zip(self.sun_directions, self.sun_irradiance)]
 
     def framed(self, env):
