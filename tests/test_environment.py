@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import drjit as dr
 import numpy as np
 import pytest
 
@@ -129,23 +130,45 @@ def test_glossy_models_follow_the_lobe_under_a_sky_brighter_above(T, model):
     assert np.abs(fast[inner] - ref[inner]).max() / ref[inner].max() < 0.02
 
 
-@pytest.mark.parametrize("model", ["sampled", "quadrature"])
-def test_many_glossy_draws_are_summed_in_batches_that_add_up_to_the_unrolled_sum(T, model, monkeypatch):
-    """Beyond UNROLLED_DRAWS a glossy term's draws are summed in batches of that many (one kernel
-    of 1024 unrolled draws compiled for over 15 minutes on an AVX2 machine): the batches, with
-    the draw's index an opaque input, give the one-kernel sum."""
-    from bumpfit._render import env_lighting
-    d = latlong_directions(65, 128)
-    env = LatLongEnvironment(np.repeat(1.0 + 0.9 * d[..., 1:2], 3, -1).astype(np.float32), T=T)
-    scene = _sphere_scene(T, env, Material(albedo=(0.0, 0.0, 0.0), ks=0.5, shininess=20.0), res=16)
-    shade = lambda: to_numpy(render(scene, env_options=EnvLightingOptions(extract_suns=False, glossy=model,
-                                                                          glossy_samples=24), T=T)[0], scene.camera)
-    monkeypatch.setattr(env_lighting, "UNROLLED_DRAWS", 64)
-    unrolled = shade()
-    monkeypatch.setattr(env_lighting, "UNROLLED_DRAWS", 8)
-    batched = shade()
-    assert unrolled.max() > 0.1 and np.isfinite(batched).all()
-    np.testing.assert_allclose(batched, unrolled, rtol=1e-5, atol=1e-6 * unrolled.max())
+def test_draws_summed_in_a_loop_match_the_unrolled_sum_and_its_derivatives(T):
+    """The glossy terms sum their draws in one symbolic loop (the kernel holds one draw) and
+    differentiate it draw by draw: its value, its reverse-mode gradient (to a per-lane input and
+    to a scalar one) and its forward-mode derivative are those of the same terms unrolled."""
+    from bumpfit._render.env_lighting import sum_over_draws
+    x0, s0 = dr.linspace(T.Float, 0.1, 2.0, 257), 0.7
+
+    def terms(j, x, s):
+        w = dr.exp(-0.3 * j * x * s) * dr.sin(x + j)
+        return T.Array3(w * x, w, w * w), w
+
+    def summed(how, x, s):
+        if how == "loop":
+            return sum_over_draws(12, terms, (x, s), (T.Array3(0.0), T.Float(0.0)), T)
+        return [sum(parts) for parts in zip(*(terms(T.Float(j), x, s) for j in range(12)))]
+
+    def loss(sums):
+        num, den = sums
+        return dr.sum(num.x * num.y + num.z) + dr.sum(den * den)
+
+    results = {}
+    for how in ("loop", "unrolled"):
+        x, s = T.Float(x0), T.Float(s0)
+        dr.enable_grad(x, s)
+        sums = summed(how, x, s)
+        dr.backward(loss(sums))
+        reverse = np.array(dr.grad(x)), float(dr.grad(s)[0])
+        x, s = T.Float(x0), T.Float(s0)
+        dr.enable_grad(x, s)
+        dr.set_grad(x, dr.cos(x0))
+        sums = summed(how, x, s)
+        forward = np.array(dr.forward_to(sums[1]))
+        results[how] = np.array(sums[1]), reverse, forward
+    (value, (gx, gs), fwd), (value_u, (gx_u, gs_u), fwd_u) = results["loop"], results["unrolled"]
+    assert np.abs(value_u).max() > 0.5 and np.abs(gx_u).max() > 0.5 and abs(gs_u) > 0.5 and np.abs(fwd_u).max() > 0.5
+    np.testing.assert_allclose(value, value_u, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(gx, gx_u, rtol=1e-4, atol=1e-5 * np.abs(gx_u).max())
+    assert gs == pytest.approx(gs_u, rel=1e-4)
+    np.testing.assert_allclose(fwd, fwd_u, rtol=1e-4, atol=1e-5 * np.abs(fwd_u).max())
 
 
 def test_environment_rotation_turns_the_lighting(T):

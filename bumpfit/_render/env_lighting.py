@@ -575,7 +575,6 @@ class EnvironmentLighting:
         so its long tails and its shape at oblique views are its own (glossy() then exchanges
         the Blinn-Phong albedo for the GGX one, the weights' ratio being exact under a constant sky)."""
         T, M, S = self.T, self.options.glossy_samples, int(samples_per_pixel)
-        t, b = _frame(n, T)
         sub = T.Float(sub_sample) if isinstance(sub_sample, dr.ArrayBase) else float(sub_sample)
         e = shininess
         log_read = dr.log2(dr.fmax(e * self.options.read_blur, 1.0))
@@ -584,14 +583,13 @@ class EnvironmentLighting:
         # from a lobe narrowed to 4 / e_s = 4 / e - 1 / (read_blur e) give the true width after it
         # (hall.exr, Lambert + glossy against Mitsuba: 1.60% -> 1.17% at the same cost, README)
         e_s = e / (1.0 - 1.0 / (4.0 * self.options.read_blur))
-        num, den = 0.0, 0.0
         draw = _ggx_sample if lobe == "ggx" else _lobe_sample
-        for j in range(M):
-            w, weight = draw(_draw_index(j, M, T), sub, S, M, 0.0, 0.5 / M, e_s, n, t, b, n_geo, v)
-            num = num + weight * self._prefiltered_trilinear(self.env.to_local(w), log_read)
-            den = den + weight
-            if _batch_ends(j, M):
-                dr.eval(num, den)
+
+        def draw_terms(j, n, e_s, log_read):
+            t, b = _frame(n, T)
+            w, weight = draw(j, sub, S, M, 0.0, 0.5 / M, e_s, n, t, b, n_geo, v)
+            return weight * self._prefiltered_trilinear(self.env.to_local(w), log_read), weight
+        num, den = sum_over_draws(M, draw_terms, (n, e_s, log_read), (T.Array3(0.0), T.Float(0.0)), T)
         nv = dr.dot(n, v)
         albedo = self._albedo(dr.log2(dr.fmax(e, 1.0)), dr.clip(nv, 0.0, 1.0))
         return dr.select((nv > 0) & (den > 0), num * (albedo * ks) / dr.maximum(den, 1e-20), 0.0)
@@ -661,38 +659,94 @@ class EnvironmentLighting:
         pixel averages M x S well-spread directions and neighbouring pixels differ."""
         T, M, S = self.T, self.options.glossy_samples, int(samples_per_pixel)
         sky = self.glossy_map(rows) if rows else self.glossy_sky
-        t, b = _frame(n, T)
         s1, s2 = _hash2(pixel_id, T) if self.options.pixel_shift else (0.0, 0.0)
         sub = T.Float(sub_sample) if isinstance(sub_sample, dr.ArrayBase) else float(sub_sample)
         e = shininess
-        total = 0.0
-        for j in range(M):
-            w, weight = _lobe_sample(_draw_index(j, M, T), sub, S, M, s1, s2, e, n, t, b, n_geo, v)
-            total = total + weight * sky.eval_local(self.env.to_local(w))
-            if _batch_ends(j, M):
-                dr.eval(total)
+
+        def draw_terms(j, n, e):
+            t, b = _frame(n, T)
+            w, weight = _lobe_sample(j, sub, S, M, s1, s2, e, n, t, b, n_geo, v)
+            return (weight * sky.eval_local(self.env.to_local(w)),)
+        total, = sum_over_draws(M, draw_terms, (n, e), (T.Array3(0.0),), T)
         weight = ks * (e + 8.0) / (e + 1.0) / M
         return dr.select(dr.dot(n, v) > 0, total * weight, 0.0)
 
 
-# The glossy terms' draws are unrolled into the shading kernel; beyond this many, they are
-# summed in kernels of this many draws each, all alike (the draw's index an opaque input). One
-# kernel of M draws makes LLVM's register allocation superlinear in M: on an AVX2 machine (16
-# vector registers) 1024 quadrature draws of a 32^2 image compiled for over 15 minutes, and the
-# tests' 64-draw kernels took 157 s to build where batches of 16 took 68 s. (The defaults' 12
-# draws are one kernel, as before.)
-UNROLLED_DRAWS = 16
+def sum_over_draws(M, draw_terms, inputs, zeros, T):
+    """sum_{j < M} draw_terms(j, *inputs) (j a Float; a tuple of terms, each starting at its
+    ``zeros``) as one symbolic loop: the kernel holds one draw, not M. Unrolled, the defaults'
+    12 draws were most of the fit's kernels (a backward pass of 28,398 operations, 13.6 s to
+    build on an AVX2 machine), and LLVM's register allocation grows superlinearly in M (1024
+    unrolled draws compiled for over 15 minutes). Derivatives flow to ``inputs`` only (what
+    draw_terms captures is held fixed), replayed draw by draw: the draws are independent, so
+    no loop state needs storing. Measured there (a GGX term of 12 draws, forward and backward
+    over 33,000 lanes): unrolled 8.3 s to its first result and 42 ms a call after; Dr.Jit's
+    own reverse-mode loop, which stores every iteration's state, 1.1 s and 53 ms; this 0.7 s
+    and 27 ms."""
+    inputs = tuple(x if isinstance(x, dr.ArrayBase) else T.Float(x) for x in inputs)
+    diff = tuple(bool(dr.grad_enabled(x)) for x in inputs)
+    if not any(diff):
+        return _summed(M, draw_terms, inputs, zeros, T)
+    return dr.custom(_DrawSum, M, draw_terms, inputs, diff, zeros, T)
 
 
-def _draw_index(j, M, T):
-    """Draw j's index: a literal where the draws are unrolled in one kernel, else an opaque
-    Float, so that every batch's kernel is the same one (compiled once, replayed)."""
-    return j if M <= UNROLLED_DRAWS else dr.opaque(T.Float, j)
+def _summed(M, draw_terms, inputs, zeros, T):
+    def body(j, *sums):
+        return (j + 1, *(a + b for a, b in zip(sums, draw_terms(T.Float(j), *inputs))))
+    _, *sums = dr.while_loop((T.UInt(0), *zeros), lambda j, *_: j < M, body, label="draws")
+    return tuple(sums)
 
 
-def _batch_ends(j, M):
-    """Whether draw j ends a batch of UNROLLED_DRAWS (only where there is more than one)."""
-    return M > UNROLLED_DRAWS and (j + 1) % UNROLLED_DRAWS == 0
+def _lane_inner(a, b):
+    """a . b a lane: over the channels of a 3-vector, else the product."""
+    return dr.dot(a, b) if dr.size_v(a) == 3 else a * b
+
+
+class _DrawSum(dr.CustomOp):
+    """sum_over_draws' derivatives: a second loop over the draws, each differentiated locally."""
+
+    def eval(self, M, draw_terms, inputs, diff, zeros, T):
+        self.args = M, draw_terms, inputs, diff, zeros, T
+        return _summed(M, draw_terms, inputs, zeros, T)
+
+    def _local(self):
+        _, _, inputs, diff, _, _ = self.args
+        local = tuple(type(x)(x) if d else x for x, d in zip(inputs, diff))
+        dr.enable_grad(*(x for x, d in zip(local, diff) if d))
+        return local
+
+    def forward(self):
+        M, draw_terms, inputs, diff, zeros, T = self.args
+        grads_in = self.grad_in("inputs")
+
+        def body(j, *sums):
+            local = self._local()
+            for x, g, d in zip(local, grads_in, diff):
+                if d:
+                    dr.set_grad(x, g)
+            terms = draw_terms(T.Float(j), *local)
+            # keep the interior gradients: a term may be inside another (den inside num)
+            dr.forward_to(*terms, flags=dr.ADFlag.ClearEdges)
+            return (j + 1, *(a + dr.grad(t) for a, t in zip(sums, terms)))
+        with dr.resume_grad():
+            _, *sums = dr.while_loop((T.UInt(0), *zeros), lambda j, *_: j < M, body, label="draws_forward")
+        self.set_grad_out(tuple(sums))
+
+    def backward(self):
+        M, draw_terms, inputs, diff, zeros, T = self.args
+        grads_out = self.grad_out()
+
+        def body(j, *sums):
+            local = self._local()
+            terms = draw_terms(T.Float(j), *local)
+            dr.backward_from(sum(_lane_inner(t, g) for t, g in zip(terms, grads_out)))
+            return (j + 1, *(a + (dr.grad(x) if d else 0) for a, x, d in zip(sums, local, diff)))
+        start = tuple(dr.zeros(type(x), 1) for x in inputs)
+        with dr.resume_grad():
+            _, *sums = dr.while_loop((T.UInt(0), *start), lambda j, *_: j < M, body, label="draws_backward")
+        # an input one lane wide (a scalar spread over the lanes) takes the lanes' sum
+        self.set_grad_in("inputs", tuple(dr.sum(g) if dr.width(x) == 1 < dr.width(g) else g
+                                         for g, x in zip(sums, inputs)))
 
 
 def _lobe_sample(j, sub, S, M, shift1, shift2, e, n, t, b, n_geo, v):
