@@ -287,31 +287,39 @@ def falloff_band_table(order: int) -> np.ndarray:
 _ALBEDO = {}
 
 
+_LOBE_LOG_E = np.arange(0, 12.01, 0.5)          # the albedo tables' grid: log2 e ...
+_LOBE_MUS = np.linspace(0, 1, 33)                 # ... and n . v
+_LOBE_GRID = 256                                  # half vectors a cell: a 256 x 256 grid
+
+
+def _lobe_table_lanes():
+    """One float64 lane a (log2 e, mu, sample) of the albedo tables' grid: (T, e index, mu
+    index, u1, u2). Computed by Dr.Jit, not numpy, because the 54 million samples took numpy
+    3.7 s a process here (1.4 s this way, identical to 1e-13)."""
+    from .._base.backend import array_namespace
+    T, S = array_namespace(double=True), _LOBE_GRID * _LOBE_GRID
+    idx = dr.arange(T.UInt, len(_LOBE_LOG_E) * len(_LOBE_MUS) * S)
+    cell, s = idx // S, idx % S
+    u1 = (T.Float(s // _LOBE_GRID) + 0.5) / _LOBE_GRID
+    u2 = (T.Float(s % _LOBE_GRID) + 0.5) / _LOBE_GRID
+    return T, cell // len(_LOBE_MUS), cell % len(_LOBE_MUS), u1, u2
+
+
 def lobe_albedo_table():
     """A(e, mu) = int (e + 8) / 8pi (n . h)^e (n . w)+ dw for a view at n . v = mu: the
     normalised Blinn-Phong lobe's directional albedo (ks = 1), on a grid of log2 e in [0, 12]
     (step 1/2) and mu in [0, 1] (step 1/32). Integrated over half vectors drawn from the lobe
     (cos theta_h = u^(1 / (e + 1))) on a 256 x 256 grid: A = (e + 8) / (e + 1) E[(n . w)(v . h)]."""
     if "table" not in _ALBEDO:
-        log_e = np.arange(0, 12.01, 0.5)
-        mus = np.linspace(0, 1, 33)
-        g = (np.arange(256) + 0.5) / 256
-        u1, u2 = np.meshgrid(g, g, indexing="ij")
-        table = np.zeros((len(log_e), len(mus)))
-        for a, le in enumerate(log_e):
-            e = 2.0 ** le
-            ch = u1.ravel() ** (1 / (e + 1))
-            sh = np.sqrt(np.clip(1 - ch * ch, 0, None))
-            ph = 2 * np.pi * u2.ravel()
-            h = np.stack([sh * np.cos(ph), sh * np.sin(ph), ch], -1)
-            for b, mu in enumerate(mus):
-                v = np.array([np.sqrt(max(1 - mu * mu, 0)), 0.0, mu])
-                vh = h @ v
-                w = 2 * vh[:, None] * h - v
-                nw = w[:, 2]
-                ok = (vh > 0) & (nw > 0) & (mu > 0)
-                table[a, b] = (e + 8) / (e + 1) * np.mean(np.where(ok, nw * vh, 0.0))
-        _ALBEDO["table"] = (log_e, mus, table)
+        T, a, b, u1, u2 = _lobe_table_lanes()
+        e, mu = dr.exp2(0.5 * T.Float(a)), T.Float(b) / (len(_LOBE_MUS) - 1)
+        cos_h = dr.power(u1, 1.0 / (e + 1.0))
+        vh = dr.safe_sqrt(1.0 - cos_h * cos_h) * dr.cos(2 * math.pi * u2) * dr.safe_sqrt(1.0 - mu * mu) + cos_h * mu
+        nw = 2 * vh * cos_h - mu
+        value = dr.select((vh > 0) & (nw > 0) & (mu > 0), nw * vh, 0.0)
+        sums = np.array(dr.block_sum(value, _LOBE_GRID ** 2)).reshape(len(_LOBE_LOG_E), len(_LOBE_MUS))
+        e = 2.0 ** _LOBE_LOG_E
+        _ALBEDO["table"] = (_LOBE_LOG_E, _LOBE_MUS, ((e + 8) / (e + 1))[:, None] * sums / _LOBE_GRID ** 2)
     return _ALBEDO["table"]
 
 
@@ -324,28 +332,21 @@ def ggx_albedo_tables():
     here left the table 10-20% below roughplastic's albedo at n . v = 0.4-0.8, where it is
     ~25% low for a dielectric of index 1.5: tests/test_ggx.py.)"""
     if "ggx" not in _ALBEDO:
-        log_e, mus, _ = lobe_albedo_table()
-        g = (np.arange(256) + 0.5) / 256
-        u1, u2 = (x.ravel() for x in np.meshgrid(g, g, indexing="ij"))
+        T, a, b, u1, u2 = _lobe_table_lanes()
         bins = 1024
-        centres = (np.arange(bins) + 0.5) / bins
-        fresnel = 1.0 - transmittance(centres[None, :], COAT_IORS[:, None])      # iors, bins
-        table = np.zeros((len(COAT_IORS), len(log_e), len(mus)))
-        g1 = lambda mu, a2: 2 * mu / (mu + np.sqrt(a2 + (1 - a2) * mu * mu))
-        for a, le in enumerate(log_e):
-            a2 = 2.0 / (2.0 ** le + 2.0)
-            ch = np.sqrt((1 - u1) / (1 + (a2 - 1) * u1))
-            sh = np.sqrt(np.clip(1 - ch * ch, 0, None))
-            h = np.stack([sh * np.cos(2 * np.pi * u2), sh * np.sin(2 * np.pi * u2), ch], -1)
-            for b, mu in enumerate(np.maximum(mus, 1e-3)):
-                v = np.array([np.sqrt(1 - mu * mu), 0.0, mu])
-                vh = h @ v
-                nl = (2 * vh[:, None] * h - v)[:, 2]
-                ok = (vh > 0) & (nl > 0)
-                w = np.where(ok, g1(np.clip(nl, 0, 1), a2) * g1(mu, a2) * vh / (mu * ch), 0.0)
-                by_vh = np.bincount(np.minimum((np.clip(vh, 0, 1) * bins).astype(int), bins - 1), w, bins)
-                table[:, a, b] = fresnel @ by_vh / len(w)
-        _ALBEDO["ggx"] = table
+        a2 = 2.0 / (dr.exp2(0.5 * T.Float(a)) + 2.0)
+        mu = dr.maximum(T.Float(b) / (len(_LOBE_MUS) - 1), 1e-3)
+        cos_h = dr.sqrt((1 - u1) / (1 + (a2 - 1) * u1))
+        vh = dr.safe_sqrt(1 - cos_h * cos_h) * dr.cos(2 * math.pi * u2) * dr.sqrt(1 - mu * mu) + cos_h * mu
+        nl = 2 * vh * cos_h - mu
+        g1 = lambda m: 2 * m / (m + dr.sqrt(a2 + (1 - a2) * m * m))
+        w = dr.select((vh > 0) & (nl > 0), g1(dr.clip(nl, 0, 1)) * g1(mu) * vh / (mu * cos_h), 0.0)
+        by_vh = dr.zeros(T.Float, len(_LOBE_LOG_E) * len(_LOBE_MUS) * bins)
+        k = dr.minimum(T.UInt(dr.clip(vh, 0, 1) * bins), bins - 1)
+        dr.scatter_reduce(dr.ReduceOp.Add, by_vh, w, (a * len(_LOBE_MUS) + b) * bins + k)
+        by_vh = np.array(by_vh).reshape(len(_LOBE_LOG_E), len(_LOBE_MUS), bins)
+        fresnel = 1.0 - transmittance(((np.arange(bins) + 0.5) / bins)[None, :], COAT_IORS[:, None])   # iors, bins
+        _ALBEDO["ggx"] = np.einsum("ik,abk->iab", fresnel, by_vh) / _LOBE_GRID ** 2
     return _ALBEDO["ggx"]
 
 
