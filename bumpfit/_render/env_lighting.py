@@ -681,9 +681,10 @@ def sum_over_draws(M, draw_terms, inputs, zeros, T):
     unrolled draws compiled for over 15 minutes). Derivatives flow to ``inputs`` only (what
     draw_terms captures is held fixed), replayed draw by draw: the draws are independent, so
     no loop state needs storing. Measured there (a GGX term of 12 draws, forward and backward
-    over 33,000 lanes): unrolled 8.3 s to its first result and 42 ms a call after; Dr.Jit's
-    own reverse-mode loop, which stores every iteration's state, 1.1 s and 53 ms; this 0.7 s
-    and 27 ms."""
+    over 33,000 lanes, medians of 15 calls): unrolled 27-34 ms a call (three runs), this 19 ms;
+    in one earlier run unrolled 42 ms, Dr.Jit's own reverse-mode loop (which stores every
+    iteration's state) 53 ms, this 27 ms. The first call, compile included: 5.4-8.3 s unrolled,
+    under 1 s as a loop."""
     inputs = tuple(x if isinstance(x, dr.ArrayBase) else T.Float(x) for x in inputs)
     diff = tuple(bool(dr.grad_enabled(x)) for x in inputs)
     if not any(diff):
