@@ -295,7 +295,7 @@ _LOBE_GRID = 256                                  # half vectors a cell: a 256 x
 def _lobe_table_lanes():
     """One float64 lane a (log2 e, mu, sample) of the albedo tables' grid: (T, e index, mu
     index, u1, u2). Computed by Dr.Jit, not numpy, because the 54 million samples took numpy
-    3.7 s a process here (1.4 s this way, identical to 1e-13)."""
+    4.5 s a process here (1.6 s this way, equal to 8e-14)."""
     from .._base.backend import array_namespace
     T, S = array_namespace(double=True), _LOBE_GRID * _LOBE_GRID
     idx = dr.arange(T.UInt, len(_LOBE_LOG_E) * len(_LOBE_MUS) * S)
@@ -688,14 +688,15 @@ def sum_over_draws(M, draw_terms, inputs, zeros, T):
     inputs = tuple(x if isinstance(x, dr.ArrayBase) else T.Float(x) for x in inputs)
     diff = tuple(bool(dr.grad_enabled(x)) for x in inputs)
     if not any(diff):
-        return _summed(M, draw_terms, inputs, zeros, T)
+        return _accumulate(M, lambda j: draw_terms(j, *inputs), zeros, T, "draws")
     return dr.custom(_DrawSum, M, draw_terms, inputs, diff, zeros, T)
 
 
-def _summed(M, draw_terms, inputs, zeros, T):
+def _accumulate(M, increments, start, T, label):
+    """start + sum_{j < M} increments(j) (tuples; j a Float), as one symbolic loop."""
     def body(j, *sums):
-        return (j + 1, *(a + b for a, b in zip(sums, draw_terms(T.Float(j), *inputs))))
-    _, *sums = dr.while_loop((T.UInt(0), *zeros), lambda j, *_: j < M, body, label="draws")
+        return (j + 1, *(a + b for a, b in zip(sums, increments(T.Float(j)))))
+    _, *sums = dr.while_loop((T.UInt(0), *start), lambda j, *_: j < M, body, label=label)
     return tuple(sums)
 
 
@@ -709,7 +710,7 @@ class _DrawSum(dr.CustomOp):
 
     def eval(self, M, draw_terms, inputs, diff, zeros, T):
         self.args = M, draw_terms, inputs, diff, zeros, T
-        return _summed(M, draw_terms, inputs, zeros, T)
+        return _accumulate(M, lambda j: draw_terms(j, *inputs), zeros, T, "draws")
 
     def _local(self):
         _, _, inputs, diff, _, _ = self.args
@@ -721,31 +722,30 @@ class _DrawSum(dr.CustomOp):
         M, draw_terms, inputs, diff, zeros, T = self.args
         grads_in = self.grad_in("inputs")
 
-        def body(j, *sums):
+        def derivatives(j):
             local = self._local()
             for x, g, d in zip(local, grads_in, diff):
                 if d:
                     dr.set_grad(x, g)
-            terms = draw_terms(T.Float(j), *local)
+            terms = draw_terms(j, *local)
             # keep the interior gradients: a term may be inside another (den inside num)
             dr.forward_to(*terms, flags=dr.ADFlag.ClearEdges)
-            return (j + 1, *(a + dr.grad(t) for a, t in zip(sums, terms)))
+            return tuple(dr.grad(t) for t in terms)
         with dr.resume_grad():
-            _, *sums = dr.while_loop((T.UInt(0), *zeros), lambda j, *_: j < M, body, label="draws_forward")
-        self.set_grad_out(tuple(sums))
+            sums = _accumulate(M, derivatives, zeros, T, "draws_forward")
+        self.set_grad_out(sums)
 
     def backward(self):
         M, draw_terms, inputs, diff, zeros, T = self.args
         grads_out = self.grad_out()
 
-        def body(j, *sums):
+        def gradients(j):
             local = self._local()
-            terms = draw_terms(T.Float(j), *local)
+            terms = draw_terms(j, *local)
             dr.backward_from(sum(_lane_inner(t, g) for t, g in zip(terms, grads_out)))
-            return (j + 1, *(a + (dr.grad(x) if d else 0) for a, x, d in zip(sums, local, diff)))
-        start = tuple(dr.zeros(type(x), 1) for x in inputs)
+            return tuple(dr.grad(x) if d else 0 for x, d in zip(local, diff))
         with dr.resume_grad():
-            _, *sums = dr.while_loop((T.UInt(0), *start), lambda j, *_: j < M, body, label="draws_backward")
+            sums = _accumulate(M, gradients, tuple(dr.zeros(type(x), 1) for x in inputs), T, "draws_backward")
         # an input one lane wide (a scalar spread over the lanes) takes the lanes' sum
         self.set_grad_in("inputs", tuple(dr.sum(g) if dr.width(x) == 1 < dr.width(g) else g
                                          for g, x in zip(sums, inputs)))
