@@ -15,7 +15,8 @@ import pytest
 
 from bumpfit._base.files import read_exr, write_exr
 from bumpfit._render.env_lighting import (EnvLightingOptions, clamped_cosine_band, extract_suns, lighting_of,
-                                          lobe_albedo_table, sh_basis, sh_project_exact)
+                                          lobe_albedo_table, phong_bands, sh_basis, sh_project_latlong,
+                                          sh_reconstruct_latlong)
 from bumpfit._render.shader import render, to_numpy, trace
 from bumpfit._scene.environment import (LatLongEnvironment, latlong_directions,
                                         latlong_solid_angles)
@@ -45,10 +46,39 @@ def brute_irradiance(radiance, normals):
     return np.clip(normals @ d.T, 0, None) @ (radiance.reshape(-1, 3) * om[:, None])
 
 
+def test_the_prefiltered_skys_separable_sums_match_the_basis_summed_at_every_direction():
+    # the prefiltered sky is projected and rebuilt in the basis about the map's y axis, as a sum
+    # over the azimuth and one over the rows: the same as sh_basis (its axes relabelled) summed
+    # at every node and every output texel, and, under a zonal filter (a factor per band), the
+    # same map as through sh_basis's own z axis
+    order, rng = 8, np.random.default_rng(3)
+    radiance = rng.uniform(0.0, 1.0, (40, 80, 3)) ** 3
+    n_theta = 2 * (2 * order + 2)
+    mu, w = np.polynomial.legendre.leggauss(n_theta)
+    phi = 2 * np.pi * (np.arange(2 * n_theta) + 0.5) / (2 * n_theta)
+    st = np.sqrt(1 - mu * mu)
+    d = np.stack(np.broadcast_arrays(st[:, None] * np.sin(phi), mu[:, None], -st[:, None] * np.cos(phi)), -1).reshape(-1, 3)
+    from bumpfit._render.env_lighting import latlong_sample_np
+    f = latlong_sample_np(radiance, d) * np.repeat(w * np.pi / n_theta, 2 * n_theta)[:, None]
+    y_axis = lambda v: np.stack(sh_basis(v[:, 0], v[:, 2], v[:, 1], order), 1)      # relabelled
+    z_axis = lambda v: np.stack(sh_basis(v[:, 0], v[:, 1], v[:, 2], order), 1)      # sh_basis's own
+    c = sh_project_latlong(radiance, order)
+    assert np.allclose(c, y_axis(d).T @ f, rtol=0, atol=1e-12 * np.abs(c).max())
+    out = latlong_directions(17, 32).reshape(-1, 3)
+    assert np.allclose(sh_reconstruct_latlong(c, 17, 32, order).reshape(-1, 3), y_axis(out) @ c, rtol=0, atol=1e-12)
+    bands = phong_bands(order, (8.0,))[np.concatenate([[l] * (2 * l + 1) for l in range(order + 1)]), 0]
+    through_z = z_axis(out) @ ((z_axis(d).T @ f) * bands[:, None])
+    assert np.allclose(sh_reconstruct_latlong(c * bands[:, None], 17, 32, order).reshape(-1, 3), through_z,
+                       rtol=0, atol=1e-12 * np.abs(through_z).max())
+    # and a filter that is not zonal would tell the two bases apart (the check can fail)
+    tilt = np.linspace(0.5, 1.5, len(bands))
+    assert not np.allclose(y_axis(out) @ (c * tilt[:, None]), z_axis(out) @ ((z_axis(d).T @ f) * tilt[:, None]), atol=1e-6)
+
+
 def test_spherical_harmonics_are_orthonormal_and_the_cosine_bands_exact():
     # integrate products of the basis with the exact rule: the identity
     order = 6
-    c = sh_project_exact(np.ones((33, 64, 3)), order)
+    c = sh_project_latlong(np.ones((33, 64, 3)), order)
     assert c[0, 0] == pytest.approx(math.sqrt(4 * math.pi), rel=1e-9) and np.abs(c[1:]).max() < 1e-9
     rng = np.random.default_rng(0)
     n = rng.normal(size=(200, 3))

@@ -155,11 +155,47 @@ def latlong_sample_np(radiance, dirs):
     return top * (1 - fy) + bot * fy
 
 
-def sh_project_exact(radiance, order, oversample=2):
-    """Coefficients up to ``order`` by a Gauss-Legendre rule in cos(theta) x uniform phi: exact
-    for band-limited maps (the texel rule is not, and leaks a constant map into high bands).
-    The rule has ``oversample`` times the nodes that degree needs, so a map's content above the
-    band aliases less into it; the map is box-filtered to the rule's resolution, then sampled."""
+# The prefiltered sky's projection and reconstruction run in the basis about the map's own polar
+# axis (y), where the Gauss-Legendre rule and the lat-long grid are both products of a polar and
+# an azimuthal set: each is then a sum over the azimuth and one over the rows, not ~2,400 basis
+# functions at every point (order 48, measured here: the 76,832 nodes 1.5 -> 0.06 s a map, the
+# 8,320 outputs 0.25 -> 0.05 s; equal to 4e-15). That basis is sh_basis with its axes relabelled (z -> the map's
+# y, x + i y -> x + i z), a reflection of sh_basis's own: each band l spans the same functions,
+# so a zonal filter (a factor per band) gives the same map in either (tests/test_environment.py).
+
+def _y_axis_terms(order):
+    """Per coefficient of the y-polar basis, in sh_basis's order: its slot among the azimuthal
+    factors cos(m psi), m = 0..order, then sin(m psi), m = 1..order (psi about the map's y axis,
+    atan2(z, x)), and the polar factor's index, that of (l, |m|)."""
+    slot, polar = [], []
+    for l in range(order + 1):
+        for m in range(-l, l + 1):
+            slot.append(m if m >= 0 else order - m)
+            polar.append(l * l + l + abs(m))
+    return np.asarray(slot), np.asarray(polar)
+
+
+def _y_axis_polar(mu, order):
+    """(K, len(mu)): the polar factors of the y-polar basis at mu = y, sh_basis read at psi = 0
+    (where every sine term vanishes and every cosine term is its polar factor), taken for the
+    sine terms from their cosine partners."""
+    st = np.sqrt(np.clip(1.0 - mu * mu, 0.0, None))
+    at_zero = np.stack(sh_basis(st, np.zeros_like(mu), mu, order), 0)
+    return at_zero[_y_axis_terms(order)[1]]
+
+
+def _azimuthal(psi, order):
+    """(2 order + 1, len(psi)): cos(m psi) for m = 0..order, then sin(m psi) for m = 1..order."""
+    m = np.arange(order + 1)[:, None]
+    return np.concatenate([np.cos(m * psi), np.sin(m[1:] * psi)])
+
+
+def sh_project_latlong(radiance, order, oversample=2):
+    """Coefficients up to ``order`` in the basis about the map's y axis (see above) by a
+    Gauss-Legendre rule in cos(theta) x uniform phi: exact for band-limited maps (the texel rule
+    is not, and leaks a constant map into high bands). The rule has ``oversample`` times the
+    nodes that degree needs, so a map's content above the band aliases less into it; the map is
+    box-filtered to the rule's resolution, then sampled bilinearly at the nodes."""
     n_theta = oversample * (2 * order + 2)
     mu, w = np.polynomial.legendre.leggauss(n_theta)
     n_phi = 2 * n_theta
@@ -168,24 +204,26 @@ def sh_project_exact(radiance, order, oversample=2):
     # directions in the map's convention: y up, phi measured from -z towards +x
     d = np.stack(np.broadcast_arrays(st[:, None] * np.sin(phi)[None], mu[:, None], -st[:, None] * np.cos(phi)[None]), -1)
     src = downsample_latlong(radiance, n_theta + 1) if radiance.shape[0] > n_theta + 1 else radiance
-    values = latlong_sample_np(src, d.reshape(-1, 3))
-    weights = np.repeat(w * (2 * np.pi / n_phi), n_phi)
-    out = np.zeros(((order + 1) ** 2, 3))
-    dd = d.reshape(-1, 3)
-    for a in range(0, len(dd), 4096):
-        basis = np.stack(sh_basis(dd[a:a + 4096, 0], dd[a:a + 4096, 1], dd[a:a + 4096, 2], order), 0)
-        out += basis @ (values[a:a + 4096] * weights[a:a + 4096, None])
-    return out
+    values = latlong_sample_np(src, d.reshape(-1, 3)).reshape(n_theta, n_phi, -1)
+    # psi = atan2(z, x) = phi - pi / 2 on these nodes
+    per_row = np.tensordot(values, _azimuthal(phi - np.pi / 2, order), axes=(1, 1)).transpose(0, 2, 1) * (2 * np.pi / n_phi)
+    slot, _ = _y_axis_terms(order)
+    polar = _y_axis_polar(mu, order) * w                                        # K, n_theta
+    return np.einsum("ki,ikc->kc", polar, per_row[:, slot])
 
 
-def sh_reconstruct(coeffs, directions, order, chunk=4096):
-    """The map sum_lm c_lm Y_lm at (N, 3) directions, for (n_coefficients, C) coefficients."""
-    d = directions.reshape(-1, 3)
-    out = np.zeros((len(d), coeffs.shape[1]))
-    for a in range(0, len(d), chunk):
-        basis = np.stack(sh_basis(d[a:a + chunk, 0], d[a:a + chunk, 1], d[a:a + chunk, 2], order), 1)   # chunk, K
-        out[a:a + chunk] = basis @ coeffs
-    return out
+def sh_reconstruct_latlong(coeffs, rows, cols, order):
+    """The map sum_lm c_lm Y_lm on the (rows, cols) lat-long grid of latlong_directions, for
+    (n_coefficients, C) coefficients in the basis about the map's y axis: (rows, cols, C)."""
+    theta = np.pi * np.arange(rows) / (rows - 1)
+    phi = 2 * np.pi * (np.arange(cols) + 0.5) / cols
+    slot, _ = _y_axis_terms(order)
+    polar = _y_axis_polar(np.cos(theta), order)                                # K, rows
+    to_slot = np.zeros((2 * order + 1, len(slot)))
+    to_slot[slot, np.arange(len(slot))] = 1.0
+    per_slot = to_slot @ (polar[:, :, None] * coeffs[:, None, :]).reshape(len(slot), -1)    # S, rows * C
+    per_slot = per_slot.reshape(-1, rows, coeffs.shape[1])
+    return np.tensordot(per_slot, _azimuthal(phi - np.pi / 2, order), axes=(0, 0)).transpose(0, 2, 1)
 
 
 def legendre_rows(mu, order: int) -> np.ndarray:
@@ -506,13 +544,13 @@ class EnvironmentLighting:
         """The sky convolved with normalised Phong (or GGX, options.glossy_kernel) lobes at
         PHONG_LEVELS, stacked (K, H, W, 3)."""
         T, L = self.T, PREFILTER_BAND
-        coeffs = sh_project_exact(sky, L)                                          # (L+1)^2, 3
+        coeffs = sh_project_latlong(sky, L)                                        # (L+1)^2, 3
         ls = np.concatenate([[l] * (2 * l + 1) for l in range(L + 1)])
-        out_dirs = latlong_directions(PREFILTER_ROWS, 2 * (PREFILTER_ROWS - 1))
         bands = ggx_bands if self.options.glossy_kernel == "ggx" else phong_bands
         lam = bands(L, PHONG_LEVELS)[ls]                                        # K, levels
         c = (coeffs[:, None, :] * lam[:, :, None]).reshape(len(ls), -1)          # K, levels * 3
-        maps = sh_reconstruct(c, out_dirs, L).reshape(*out_dirs.shape[:2], len(PHONG_LEVELS), 3)
+        rows, cols = PREFILTER_ROWS, 2 * (PREFILTER_ROWS - 1)
+        maps = sh_reconstruct_latlong(c, rows, cols, L).reshape(rows, cols, len(PHONG_LEVELS), 3)
         stack = np.clip(np.moveaxis(maps, 2, 0), 0, None)   # truncation can ring below zero near dark regions
         self.prefiltered = T.Float(stack.astype(np.float64 if T.double else np.float32).ravel())
         dr.make_opaque(self.prefiltered)
