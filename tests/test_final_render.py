@@ -54,3 +54,39 @@ def test_a_material_made_opaque_renders_the_same_and_compiles_once(T):
     # ... where the literal one's are other code (what the test would miss if it could not fail)
     _, other_literal_kernels = _rendered(other, T)
     assert not other_literal_kernels <= literal_kernels
+
+
+
+def test_the_views_of_a_turntable_share_their_backward_kernels(T):
+    # the same shading in two views (the same lanes, each its room's rotation) must be the same
+    # kernel: the demo's 12 views built 12 backward kernels of ~10,500 operations (~2.3 s each
+    # with an empty cache) where 2 would do, because dr.lerp's backward orders two edges between
+    # the same pair of variables as it finds them (bumpfit._base.backend.lerp)
+    from bumpfit._fit.config import FitConfig
+    from bumpfit._fit.objective import gradient_function
+    from bumpfit._fit.shader_problem import ShaderProblem
+    from bumpfit._render.env_lighting import EnvLightingOptions
+    from bumpfit._scene.turntable import turntable
+    scene = replace(_scene(T, (0.7, 0.5, 0.3)), height=None, camera=Camera(width=24, height=24))
+    shots = turntable(scene, 3, 2, [10.0])
+    cfg = FitConfig(supersample=2, schedule=((8, 16),), env=EnvLightingOptions(glossy="prefiltered", sh_order=4))
+    problem = ShaderProblem(scene, [s.light for s in shots], [np.zeros((24, 24, 3), np.float32)] * len(shots), 0.05,
+                            cfg, T, cameras=[s.camera for s in shots], env_rotations=[s.env_rotation for s in shots])
+    lanes = {dr.width(v.samples.hits.hit) for v in problem.views}
+    assert len(problem.views) == 3 and len(lanes) == 1          # the same lanes: only the code can differ
+    grads = gradient_function(lambda v, p: p.loss(v["x"], (8, 16)), freeze=False)
+    x = T.Float(np.random.default_rng(0).normal(0.0, 0.3, 8 * 16).astype(np.float32))
+    dr.kernel_history()
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        loss, g = grads({"x": x}, problem)
+        dr.eval(loss, g["x"])
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    hashes = [k["hash"] for k in dr.kernel_history()
+              if k.get("type") == dr.KernelType.JIT and k["size"] in lanes and k["operation_count"] > 500]
+    # a forward and a backward kernel per view; view 0's room is not turned (its kernels skip
+    # the rotation), views 1 and 2 are: each pass's second turned view replays the first's
+    # kernel (with dr.lerp the backward passes differed, 6,806 against 6,810 operations here)
+    assert len(hashes) == 2 * len(problem.views) and len(set(hashes)) <= len(hashes) - 2
+    assert np.all(np.isfinite(np.array(g["x"])))

@@ -139,6 +139,18 @@ def opaque3(value, T):
     return v
 
 
+def lerp(a, b, t):
+    """a + t (b - a) for Dr.Jit values, in place of ``dr.lerp``. Dr.Jit's lerp is
+    fma(b, t, fma(a, -t, a)), whose inner fma reads ``a`` twice, and Dr.Jit's backward pass
+    orders two edges between the same pair of variables as it finds them (they sort equal): the
+    same expression then compiled to different kernels from call to call (a product and a sum
+    fused into an fma in one, not in the other), and the 12 views of the demo's turntable built
+    12 backward kernels instead of 2 (README). Here ``a`` reaches the result along edges to two
+    different variables, which the traversal orders by their creation."""
+    import drjit as dr
+    return dr.fma(t, b - a, a)
+
+
 def aligned_float(T, values):
     """A Dr.Jit Float over a 64-byte aligned float32 copy of ``values`` (numpy). Dr.Jit maps
     numpy memory without copying, and the CPU backend compiles a kernel for the alignment of

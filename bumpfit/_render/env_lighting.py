@@ -41,7 +41,7 @@ from dataclasses import astuple, dataclass
 import drjit as dr
 import numpy as np
 
-from .._base.backend import opaque3
+from .._base.backend import lerp, opaque3
 from .._base.errors import BumpfitError
 from .._scene.environment import LatLongEnvironment, latlong_bilinear, latlong_directions, latlong_solid_angles
 from .._scene.scene import DirectionalLight
@@ -305,7 +305,7 @@ def coat_band_ratios(order, ior, T, flat):
     i = dr.floor(f)
     t = f - i
     idx = T.UInt(i) * (order + 1)
-    return [dr.lerp(dr.gather(T.Float, flat, idx + l), dr.gather(T.Float, flat, idx + order + 1 + l), t)
+    return [lerp(dr.gather(T.Float, flat, idx + l), dr.gather(T.Float, flat, idx + order + 1 + l), t)
             for l in range(order + 1)]
 
 
@@ -603,7 +603,7 @@ class EnvironmentLighting:
         level = dr.clip(log_e_prime, 0.0, len(PHONG_LEVELS) - 1.0)
         k0 = dr.minimum(T.Int(dr.floor(level)), len(PHONG_LEVELS) - 2)
         t = level - T.Float(k0)
-        return dr.lerp(self._prefiltered_at(w_local, k0), self._prefiltered_at(w_local, k0 + 1), t)
+        return lerp(self._prefiltered_at(w_local, k0), self._prefiltered_at(w_local, k0 + 1), t)
 
     def glossy_sampled(self, n, n_geo, v, ks, shininess, sub_sample=0, samples_per_pixel=1, lobe="phong"):
         """ks A(e, n . v) sum_j w_j P(w_j) / sum_j w_j: ``glossy_samples`` half vectors drawn
@@ -644,7 +644,7 @@ class EnvironmentLighting:
         # Against Mitsuba at R instead: hall.exr 2.20% -> 1.40%, the embedded sky 0.82% -> 0.63% (README)
         a = dr.sqrt(2.0 / (dr.fmax(shininess, 0.0) + 2.0))
         f = (1.0 - a) * (dr.sqrt(dr.fmax(1.0 - a, 0.0)) + a)
-        R = self.env.to_local(dr.normalize(dr.lerp(n, 2.0 * nv * n - v, f)))
+        R = self.env.to_local(dr.normalize(lerp(n, 2.0 * nv * n - v, f)))
         log_e = dr.log2(dr.fmax(shininess, 1.0))
         albedo = self._albedo(log_e, dr.clip(nv, 0.0, 1.0))
         # the Blinn-Phong lobe about R is e / 4 wide in the plane of incidence and e / (4 cos^2)
@@ -654,7 +654,7 @@ class EnvironmentLighting:
         t = level - T.Float(k0)
         lo = self._prefiltered_at(R, k0)
         hi = self._prefiltered_at(R, k0 + 1)
-        value = dr.lerp(lo, hi, t) * (albedo * ks)
+        value = lerp(lo, hi, t) * (albedo * ks)
         return dr.select(nv > 0, value, 0.0)
 
     def _albedo(self, log_e, mu, table=None, offset=0):
@@ -667,7 +667,7 @@ class EnvironmentLighting:
         j0 = dr.minimum(T.Int(dr.floor(y)), len(mus) - 2)
         fx, fy = x - T.Float(i0), y - T.Float(j0)
         at = lambda i, j: dr.gather(T.Float, table, T.UInt(offset + i * len(mus) + j))
-        return dr.lerp(dr.lerp(at(i0, j0), at(i0, j0 + 1), fy), dr.lerp(at(i0 + 1, j0), at(i0 + 1, j0 + 1), fy), fx)
+        return lerp(lerp(at(i0, j0), at(i0, j0 + 1), fy), lerp(at(i0 + 1, j0), at(i0 + 1, j0 + 1), fy), fx)
 
     def _ggx_albedo(self, log_e, mu, ior):
         """E(ior, e, mu) from ggx_albedo_tables, linear in the index between its grid's nodes
@@ -681,7 +681,7 @@ class EnvironmentLighting:
         size = len(log_es) * len(mus)
         lo = self._albedo(log_e, mu, self.ggx_table, offset=k0 * size)
         hi = self._albedo(log_e, mu, self.ggx_table, offset=(k0 + 1) * size)
-        return dr.lerp(lo, hi, t)
+        return lerp(lo, hi, t)
 
     def _prefiltered_at(self, w, level):
         """Bilinear lookup of level ``level`` (Int) of the prefiltered stack at local directions w."""

@@ -11,6 +11,7 @@ from __future__ import annotations
 import drjit as dr
 import numpy as np
 
+from .._base.backend import lerp
 from .._base.errors import BumpfitError
 
 
@@ -60,7 +61,7 @@ def sample_faces(data, res: int, channels: int, face, s, t, T, bilinear: bool):
     fx, fy = x - x0, y - y0
     j0, i0 = T.Int(x0), T.Int(y0)
     f00, f01, f10, f11 = fetch(i0, j0), fetch(i0, j0 + 1), fetch(i0 + 1, j0), fetch(i0 + 1, j0 + 1)
-    return [dr.lerp(dr.lerp(a, b, fx), dr.lerp(c, e, fx), fy) for a, b, c, e in zip(f00, f01, f10, f11)]
+    return [lerp(lerp(a, b, fx), lerp(c, e, fx), fy) for a, b, c, e in zip(f00, f01, f10, f11)]
 
 
 class NormalizationCubeMap:

@@ -17,6 +17,7 @@ import math
 import drjit as dr
 import numpy as np
 
+from .._base.backend import lerp
 from .._base.errors import BumpfitError
 from .cubemap import check_faces, face_coords, face_directions, sample_faces
 
@@ -144,9 +145,9 @@ def latlong_bilinear(data, shape, w, T, offset=0):
         j = (j % W + W) % W
         idx = T.UInt((offset + i * W + j) * 3)
         return T.Array3(*(dr.gather(T.Float, data, idx + c) for c in range(3)))
-    top = dr.lerp(fetch(i0, j0), fetch(i0, j0 + 1), fx)
-    bot = dr.lerp(fetch(i0 + 1, j0), fetch(i0 + 1, j0 + 1), fx)
-    return dr.lerp(top, bot, fy)
+    top = lerp(fetch(i0, j0), fetch(i0, j0 + 1), fx)
+    bot = lerp(fetch(i0 + 1, j0), fetch(i0 + 1, j0 + 1), fx)
+    return lerp(top, bot, fy)
 
 
 class LatLongEnvironment(_Rotated):

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import drjit as dr
 import numpy as np
 
+from .._base.backend import lerp
 from .._base.errors import BumpfitError
 
 SCHEMES = ("backward", "central", "bilinear", "bicubic")
@@ -99,9 +100,9 @@ class HeightField:
         j, i, fx, fy = self._coords(uv)
         f00, f01 = self._fetch(values, i, j), self._fetch(values, i, j + 1)
         f10, f11 = self._fetch(values, i + 1, j), self._fetch(values, i + 1, j + 1)
-        top, bot = dr.lerp(f00, f01, fx), dr.lerp(f10, f11, fx)
-        ddx = dr.lerp(f01 - f00, f11 - f10, fy)
-        return dr.lerp(top, bot, fy), ddx, bot - top
+        top, bot = lerp(f00, f01, fx), lerp(f10, f11, fx)
+        ddx = lerp(f01 - f00, f11 - f10, fy)
+        return lerp(top, bot, fy), ddx, bot - top
 
     def _bicubic(self, uv):
         j, i, fx, fy = self._coords(uv)
