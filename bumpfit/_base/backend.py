@@ -141,12 +141,12 @@ def opaque3(value, T):
 
 def lerp(a, b, t):
     """a + t (b - a) for Dr.Jit values, in place of ``dr.lerp``. Dr.Jit's lerp is
-    fma(b, t, fma(a, -t, a)), whose inner fma reads ``a`` twice, and Dr.Jit's backward pass
-    orders two edges between the same pair of variables as it finds them (they sort equal): the
-    same expression then compiled to different kernels from call to call (a product and a sum
-    fused into an fma in one, not in the other), and the 12 views of the demo's turntable built
-    12 backward kernels instead of 2 (README). Here ``a`` reaches the result along edges to two
-    different variables, which the traversal orders by their creation."""
+    fma(b, t, fma(a, -t, a)), whose inner fma reads ``a`` twice: two edges join the same pair of
+    variables, Dr.Jit's backward pass (which sorts edges by their variables' creation) leaves
+    them in no fixed order, and the same expression compiled to different kernels (a product and
+    a sum fused into an fma in one, not in the other): the 12 views of the demo's turntable built
+    12 backward kernels instead of 2 (README). Here ``a`` reaches the result through two
+    different variables, which the sort orders."""
     import drjit as dr
     return dr.fma(t, b - a, a)
 
