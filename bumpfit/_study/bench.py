@@ -467,16 +467,19 @@ def shader_throughput(T, peak_gflops, quick):
 
 
 def _forward_only(T, image, lights):
-    """The fit's loss alone (every light, one kernel), frozen as the fit's iteration is."""
+    """The fit's loss alone (every light, one kernel), frozen as the fit's iteration is, on
+    fresh unknowns copied on the device as ``_iteration_step`` takes them (the fit's unknowns
+    live there: made from numpy on every call, they cost this 256^2 x 8 call 35 of ~410 us)."""
     from .._fit.shader_problem import ShaderProblem
     key = (image, lights)
     if key not in _forward_only.cache:
         scene, ls, _ = _sphere_problem(T, image=image, lights=lights)
         targets = [np.zeros((image, image, 3), np.float32)] * lights
         problem = ShaderProblem(replace(scene, height=None), ls, targets, 0.01, FitConfig(schedule=((64, 128),)), T)
-        _forward_only.cache[key] = (problem, dr.freeze(lambda v, p: p.loss(v, (64, 128))))
-    problem, loss_of = _forward_only.cache[key]
-    v = T.Float(np.zeros(64 * 128, np.float32))
+        x = T.Float(np.zeros(64 * 128, np.float32))
+        _forward_only.cache[key] = (problem, dr.freeze(lambda v, p: p.loss(v, (64, 128))), x)
+    problem, loss_of, x = _forward_only.cache[key]
+    v = type(x)(x)
     dr.make_opaque(v)
     loss = loss_of(v, problem)
     dr.eval(loss)
