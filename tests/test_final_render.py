@@ -58,10 +58,11 @@ def test_a_material_made_opaque_renders_the_same_and_compiles_once(T):
 
 
 def test_the_views_of_a_turntable_share_their_backward_kernels(T):
-    # the same shading in two views (the same lanes, each its room's rotation) must be the same
-    # kernel: the demo's 12 views built 12 backward kernels of ~10,500 operations (~2.3 s each
-    # with an empty cache) where 2 would do, because dr.lerp's backward orders two edges between
-    # the same pair of variables as it finds them (bumpfit._base.backend.lerp)
+    # the same shading in several views (the same lanes, each its room's rotation) must be the
+    # same kernel: the demo's 12 views built 12 backward kernels of ~10,500 operations (~2.1 s
+    # each with an empty cache) where 1 does, because dr.lerp's backward leaves two edges between
+    # the same pair of variables in no fixed order (bumpfit._base.backend.lerp), and because an
+    # unturned room left its rotation out (_Rotated._init_frame's opaque_identity)
     from bumpfit._fit.config import FitConfig
     from bumpfit._fit.objective import gradient_function
     from bumpfit._fit.shader_problem import ShaderProblem
@@ -85,8 +86,8 @@ def test_the_views_of_a_turntable_share_their_backward_kernels(T):
         dr.set_flag(dr.JitFlag.KernelHistory, False)
     hashes = [k["hash"] for k in dr.kernel_history()
               if k.get("type") == dr.KernelType.JIT and k["size"] in lanes and k["operation_count"] > 500]
-    # a forward and a backward kernel per view; view 0's room is not turned (its kernels skip
-    # the rotation), views 1 and 2 are: each pass's second turned view replays the first's
-    # kernel (with dr.lerp the backward passes differed, 6,806 against 6,810 operations here)
-    assert len(hashes) == 2 * len(problem.views) and len(set(hashes)) <= len(hashes) - 2
+    # a forward and a backward kernel per view, and every view replays the first's: with
+    # dr.lerp the turned views' backward passes differed (6,806 against 6,810 operations here),
+    # and view 0, whose room is not turned, skipped the rotation before it read it as opaque
+    assert len(hashes) == 2 * len(problem.views) and len(set(hashes)) == 2
     assert np.all(np.isfinite(np.array(g["x"])))

@@ -312,8 +312,10 @@ class ShaderProblem(Objective):
         for cam, rotation, images in groups.values():
             vscene = replace(scene, camera=cam)
             if scene.environment is not None and rotation is not None:
+                # several views: an unturned room reads its rotation too, so that every view
+                # shares one kernel (see _Rotated._init_frame)
                 vscene = replace(vscene, environment=scene.environment.with_frame(
-                    to_world=np.asarray(rotation, float)[:3, :3]))
+                    to_world=np.asarray(rotation, float)[:3, :3], opaque_identity=len(groups) > 1))
             samples = view_samples(vscene, T, cfg.supersample, pixel_mask, cfg.min_view_cos,
                                    neighbours=cfg.pixel_area == "corrected", texels=cfg.schedule[-1])
             idx = samples.pixels

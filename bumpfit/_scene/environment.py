@@ -90,13 +90,17 @@ class _Rotated:
     """What both environment forms share: the frame and the scale (and a cache that the
     renderer fills with the map's lighting terms, :func:`bumpfit._render.env_lighting.lighting_of`)."""
 
-    def _init_frame(self, to_world, scale):
+    def _init_frame(self, to_world, scale, opaque_identity=False):
         self.rotation = check_rotation(np.eye(3) if to_world is None else to_world)
         self.scale = check_scale(scale)
         # the rotation's entries as kernel inputs, not literals: the views of a turntable plan
-        # then share their kernels instead of compiling one each (the first fit iteration's cost)
+        # then share their kernels instead of compiling one each (the first fit iteration's cost).
+        # The identity is left out of the kernels (9 products fewer a read), unless
+        # ``opaque_identity``: a view whose room is not turned then shares its kernels with
+        # the turned views (the demo: 1 backward kernel instead of 2)
+        self._opaque_identity = bool(opaque_identity)
         self._rotation_inputs = None
-        if not np.allclose(self.rotation, np.eye(3)):
+        if opaque_identity or not np.allclose(self.rotation, np.eye(3)):
             import drjit as dr
             self._rotation_inputs = [self.T.Float(float(x)) for x in self.rotation.ravel()]
             dr.make_opaque(*self._rotation_inputs)
@@ -115,12 +119,14 @@ class _Rotated:
         r = self._rotation_inputs             # row-major 3 x 3
         return self.T.Array3(*(r[i] * w.x + r[3 + i] * w.y + r[6 + i] * w.z for i in range(3)))
 
-    def with_frame(self, to_world=None, scale=None):
-        """The same map with another rotation and/or scale (the lighting terms are recomputed)."""
+    def with_frame(self, to_world=None, scale=None, opaque_identity=None):
+        """The same map with another rotation and/or scale (the lighting terms are recomputed);
+        ``opaque_identity``: see _init_frame (None: as this map)."""
         clone = self.__class__.__new__(self.__class__)
         clone.__dict__.update(self.__dict__)
         cache, framed = self._lighting, self._framed
-        clone._init_frame(self.rotation if to_world is None else to_world, self.scale if scale is None else scale)
+        clone._init_frame(self.rotation if to_world is None else to_world, self.scale if scale is None else scale,
+                          self._opaque_identity if opaque_identity is None else opaque_identity)
         clone._lighting = cache             # shared: the terms depend on neither the frame nor the scale
         if np.array_equal(clone.rotation, self.rotation):
             clone._framed = framed          # ... and a rescaled copy sees them through the same frame
