@@ -15,8 +15,8 @@ import pytest
 
 from bumpfit._base.files import read_exr, write_exr
 from bumpfit._render.env_lighting import (EnvLightingOptions, clamped_cosine_band, extract_suns, lighting_of,
-                                          lobe_albedo_table, phong_bands, sh_basis, sh_project_latlong,
-                                          sh_reconstruct_latlong)
+                                          latlong_sample_np, lobe_albedo_table, phong_bands, sh_basis,
+                                          sh_project_latlong, sh_reconstruct_latlong)
 from bumpfit._render.shader import render, to_numpy, trace
 from bumpfit._scene.environment import (LatLongEnvironment, latlong_directions,
                                         latlong_solid_angles)
@@ -58,7 +58,6 @@ def test_the_prefiltered_skys_separable_sums_match_the_basis_summed_at_every_dir
     phi = 2 * np.pi * (np.arange(2 * n_theta) + 0.5) / (2 * n_theta)
     st = np.sqrt(1 - mu * mu)
     d = np.stack(np.broadcast_arrays(st[:, None] * np.sin(phi), mu[:, None], -st[:, None] * np.cos(phi)), -1).reshape(-1, 3)
-    from bumpfit._render.env_lighting import latlong_sample_np
     f = latlong_sample_np(radiance, d) * np.repeat(w * np.pi / n_theta, 2 * n_theta)[:, None]
     y_axis = lambda v: np.stack(sh_basis(v[:, 0], v[:, 2], v[:, 1], order), 1)      # relabelled
     z_axis = lambda v: np.stack(sh_basis(v[:, 0], v[:, 1], v[:, 2], order), 1)      # sh_basis's own

@@ -56,7 +56,6 @@ def test_a_material_made_opaque_renders_the_same_and_compiles_once(T):
     assert not other_literal_kernels <= literal_kernels
 
 
-
 def test_the_views_of_a_turntable_share_their_backward_kernels(T):
     # the same shading in several views (the same lanes, each its room's rotation) must be the
     # same kernel: the demo's 12 views built 12 backward kernels of ~10,500 operations (~2.1 s

@@ -43,7 +43,8 @@ import numpy as np
 
 from .._base.backend import lerp, opaque3
 from .._base.errors import BumpfitError
-from .._scene.environment import LatLongEnvironment, latlong_bilinear, latlong_directions, latlong_solid_angles
+from .._scene.environment import (LatLongEnvironment, latlong_angles, latlong_bilinear, latlong_directions,
+                                 latlong_solid_angles)
 from .._scene.scene import DirectionalLight
 from .brdf import FALLOFF_KNOTS, as_knots, coat_transmittance, falloff_basis, smith_g1_over_cos, transmittance
 
@@ -215,8 +216,7 @@ def sh_project_latlong(radiance, order, oversample=2):
 def sh_reconstruct_latlong(coeffs, rows, cols, order):
     """The map sum_lm c_lm Y_lm on the (rows, cols) lat-long grid of latlong_directions, for
     (n_coefficients, C) coefficients in the basis about the map's y axis: (rows, cols, C)."""
-    theta = np.pi * np.arange(rows) / (rows - 1)
-    phi = 2 * np.pi * (np.arange(cols) + 0.5) / cols
+    theta, phi = latlong_angles(rows, cols)
     slot, _ = _y_axis_terms(order)
     polar = _y_axis_polar(np.cos(theta), order)                                # K, rows
     to_slot = np.zeros((2 * order + 1, len(slot)))

@@ -34,11 +34,17 @@ def latlong_uv_np(d: np.ndarray):
     return u - np.floor(u), np.arccos(np.clip(d[..., 1], -1, 1)) / np.pi
 
 
+def latlong_angles(height: int, width: int):
+    """A lat-long map's texel rows' polar angles theta (from +y, corner-aligned: the first and
+    last rows sit on the poles) and its columns' azimuths phi (texel centres, from -z towards
+    +x): ((H,), (W,)) radians."""
+    return np.pi * (np.arange(height) / (height - 1)), 2 * np.pi * ((np.arange(width) + 0.5) / width)
+
+
 def latlong_directions(height: int, width: int) -> np.ndarray:
     """(H, W, 3) unit directions of a lat-long map's texels (in the map's frame)."""
-    v = (np.arange(height) / (height - 1))[:, None]
-    u = ((np.arange(width) + 0.5) / width)[None, :]
-    theta, phi = np.pi * v, 2 * np.pi * u
+    theta, phi = latlong_angles(height, width)
+    theta, phi = theta[:, None], phi[None, :]
     return np.stack(np.broadcast_arrays(np.sin(theta) * np.sin(phi), np.cos(theta), -np.sin(theta) * np.cos(phi)), -1)
 
 
