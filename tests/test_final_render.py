@@ -6,6 +6,7 @@ from dataclasses import replace
 
 import drjit as dr
 import numpy as np
+import pytest
 
 from bumpfit._fit.shader_problem import _opaque_material
 from bumpfit._render.brdf import FALLOFF_KNOTS
@@ -90,3 +91,29 @@ def test_the_views_of_a_turntable_share_their_backward_kernels(T):
     # and view 0, whose room is not turned, skipped the rotation before it read it as opaque
     assert len(hashes) == 2 * len(problem.views) and len(set(hashes)) == 2
     assert np.all(np.isfinite(np.array(g["x"])))
+
+
+def test_two_problems_made_from_one_turntable_scene_each_freeze(T):
+    # the fit's material warm-up reads a subset of the pixels, a second problem made from the
+    # same scene: an unturned view's room shares the map's lighting terms framed for its frame,
+    # which must read rotation inputs that either problem's frozen loss traverses (with_frame:
+    # the second problem's recording raised "created before recording ... not an input")
+    from bumpfit._fit.config import FitConfig
+    from bumpfit._fit.objective import gradient_function
+    from bumpfit._fit.shader_problem import ShaderProblem
+    from bumpfit._render.env_lighting import EnvLightingOptions
+    from bumpfit._scene.turntable import turntable
+    scene = replace(_scene(T, (0.7, 0.5, 0.3)), height=None, camera=Camera(width=24, height=24))
+    shots = turntable(scene, 3, 1, [10.0])
+    cfg = FitConfig(schedule=((8, 16),), env=EnvLightingOptions(glossy="prefiltered", sh_order=4))
+    make = lambda stride: ShaderProblem(scene, [s.light for s in shots], [np.full((24, 24, 3), 0.2, np.float32)] * 3,
+                                        0.05, cfg, T, cameras=[s.camera for s in shots],
+                                        env_rotations=[s.env_rotation for s in shots], pixel_stride=stride)
+    problems = [make(1), make(2)]
+    objective = lambda v, p: p.loss(v["x"], (8, 16))
+    frozen, plain = gradient_function(objective, freeze=True), gradient_function(objective, freeze=False)
+    x = np.random.default_rng(1).normal(0.0, 0.3, 8 * 16).astype(np.float32)
+    for problem in reversed(problems):          # the subset's first, as the fit runs them
+        (lf, gf), (lp, gp) = (fn({"x": T.Float(x)}, problem) for fn in (frozen, plain))
+        assert float(lf[0]) == pytest.approx(float(lp[0]), rel=1e-5)
+        assert np.allclose(np.array(gf["x"]), np.array(gp["x"]), rtol=1e-4, atol=1e-6 * np.abs(np.array(gp["x"])).max())

@@ -134,8 +134,13 @@ class _Rotated:
         clone._init_frame(self.rotation if to_world is None else to_world, self.scale if scale is None else scale,
                           self._opaque_identity if opaque_identity is None else opaque_identity)
         clone._lighting = cache             # shared: the terms depend on neither the frame nor the scale
-        if np.array_equal(clone.rotation, self.rotation):
-            clone._framed = framed          # ... and a rescaled copy sees them through the same frame
+        if np.array_equal(clone.rotation, self.rotation) and \
+                (clone._rotation_inputs is None) == (self._rotation_inputs is None):
+            # ... and a rescaled copy sees them through the same frame: the same rotation inputs
+            # too, which the framed terms read (a frozen loss must find them among its inputs;
+            # new ones would leave the terms reading arrays that only the first copy holds)
+            clone._rotation_inputs = self._rotation_inputs
+            clone._framed = framed
         return clone
 
 
