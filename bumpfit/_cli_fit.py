@@ -95,6 +95,12 @@ def add_fit_options(p, positive_int, finite_float, iterations):
     p.add_argument("--material-warmup", type=int, default=d.material_warmup, metavar="N",
                    help="with material unknowns: the first N iterations (at most half of Adam's) move "
                         f"only the material (default {d.material_warmup})")
+    p.add_argument("--subset-stride", type=positive_int, default=d.subset_stride, metavar="K",
+                   help="the material warm-ups read one pixel in K, at about 1/K of an iteration's cost: a few "
+                        f"global unknowns need few pixels (1: every pixel; default {d.subset_stride})")
+    p.add_argument("--subset-until", type=int, default=d.subset_until, metavar="N",
+                   help="the Adam iterations before N (after the warm-up) cycle through K disjoint subsets of "
+                        f"the pixels (--subset-stride), each at about 1/K of the cost (default {d.subset_until}: none)")
     p.add_argument("--lobe", choices=FIT_LOBES, default=None,
                    help="the specular lobe fitted with --fit-specular or an unknown material; auto: each "
                         "lobe's material warmed up, the one that fits better kept (default: auto for an "
@@ -161,7 +167,7 @@ def config_from_args(args, height_shape, normal_model, scheme, material_known=Tr
     cfg = FitConfig(optimizer=args.optimizer, iterations=args.iterations, schedule=schedule, lr=args.lr,
                      smoothness=args.smoothness, loss=loss, huber_delta=args.huber_delta, shared_weight=shared_weight, backend=args.backend,
                      normal_model=args.normal_model or normal_model, scheme=args.scheme or scheme,
-                     spp=args.spp, supersample=args.supersample, pixel_area=args.pixel_area, min_view_cos=args.min_view_cos, material_warmup=args.material_warmup, lobe=args.lobe or ("auto" if unknown else FitConfig.lobe), checkpoint_every=args.checkpoint_every, levels=args.levels,
+                     spp=args.spp, supersample=args.supersample, pixel_area=args.pixel_area, min_view_cos=args.min_view_cos, material_warmup=args.material_warmup, subset_stride=args.subset_stride, subset_until=args.subset_until, lobe=args.lobe or ("auto" if unknown else FitConfig.lobe), checkpoint_every=args.checkpoint_every, levels=args.levels,
                      fit_albedo=args.fit_albedo if (args.fit_albedo != "none" or not unknown) else "constant",
                      fit_specular=args.fit_specular or unknown, fit_ior=args.fit_ior or unknown,
                      fit_env_scale=args.fit_env_scale or (unknown and environment),

@@ -138,6 +138,7 @@ def test_resume_without_a_checkpoint(good_targets, tmp_path, capsys):
                                   ["fit", "--targets", "x", "--out", "y", "--backend", "optix"],
                                   ["fit", "--targets", "x", "--out", "y", "--optimizer", "sgd"],
                                   ["fit", "--targets", "x", "--out", "y", "--iterations", "-3"],
+                                  ["fit", "--targets", "x", "--out", "y", "--subset-stride", "0"],
                                   ["demo", "--quick", "--out", "y", "--spp", "0"],
                                   ["render", "scenes/orange.xml", "--out", "a.exr", "--normal-model", "phong"]])
 def test_unknown_names_are_usage_errors(argv, capsys):

@@ -245,6 +245,123 @@ def test_a_lobe_whose_warm_up_diverges_is_not_chosen(T, monkeypatch):
     assert np.isfinite(m["lobe_choice"]["losses"]["ggx"])
 
 
+def test_a_pixel_subset_reads_every_kth_pixel_and_weighs_as_the_whole(T):
+    """ShaderProblem(pixel_stride=k, pixel_offset=j): every k-th of the loss's pixels (in texel
+    order) from the j-th, the offsets parting them, with the whole problem's Huber knee; the
+    same lanes shade alike, and its loss per value is about the whole's (the normaliser scaled
+    alike)."""
+    from bumpfit._fit.objective import gradient_function
+    start, lights, targets, truth = specular_targets(T, "ggx", texels=(8, 16), image=32)
+    cfg = FitConfig(schedule=((8, 16),), loss="huber", fit_albedo="constant", fit_specular=True)
+    whole = ShaderProblem(start, lights, targets, 0.01, cfg, T)
+    part = ShaderProblem(start, lights, targets, 0.01, cfg, T, pixel_stride=3, huber_knee=whole.huber_delta)
+    pixels = whole.views[0].samples.pixels
+    assert np.array_equal(part.views[0].samples.pixels, pixels[::3]) and part.huber_delta == whole.huber_delta
+    parts = [ShaderProblem(start, lights, targets, 0.01, cfg, T, pixel_stride=3, pixel_offset=j).views[0].samples.pixels
+             for j in range(3)]
+    assert np.array_equal(np.sort(np.concatenate(parts)), np.sort(pixels)) and np.array_equal(parts[0], pixels[::3])
+    x = T.Float(np.random.default_rng(0).normal(0.0, 0.5, 8 * 16).astype(np.float32))
+    # the same lanes shade alike (the material stated: a closed-form albedo is solved per pixel set)
+    stated = replace(cfg, fit_albedo="none", fit_specular=False)
+    images = [[np.array(c) for c in p.model_images(x, (8, 16))[0][2]] for p in (
+        ShaderProblem(start, lights, targets, 0.01, stated, T, pixel_stride=k) for k in (1, 3))]
+    assert np.allclose(images[1], np.asarray(images[0])[:, ::3], rtol=1e-6, atol=1e-7)
+
+    grads = gradient_function(lambda v, p: p.loss(v["x"], (8, 16)), freeze=True)
+    losses = [float(grads({"x": T.Float(x)}, problem)[0][0]) for problem in (whole, part)]
+    assert losses[1] == pytest.approx(losses[0], rel=0.25), losses     # unscaled: ~1/3
+
+
+def test_adam_takes_the_early_gradients_before_their_iteration_and_the_whole_after(T):
+    """_run_adam(early=...): an iteration for which it gives gradients (the warm-up's, a subset's)
+    takes them, every other one (and a run resumed past them) the whole problem's, in one run."""
+    from bumpfit._fit.driver import _run_adam
+    goal = {"x": np.linspace(-1.0, 1.0, 12), "m": np.array([0.3, -0.2])}
+    calls = []
+
+    def gradients(name):
+        def grads(v):
+            calls.append(name)
+            g = {k: 2.0 * (np.array(v[k], np.float64) - goal[k]) for k in v}
+            return T.Float([sum(float(np.sum(d * d)) / 4 for d in g.values())]), {k: T.Float(g[k]) for k in g}
+        return grads
+
+    class Identity:
+        compose = staticmethod(lambda x: x)
+    start = {"x": np.zeros(12), "m": np.zeros(2)}
+    for first in (0, 15):
+        calls.clear()
+        out = _run_adam(gradients("whole"), Identity, FitConfig(lr=0.05), start, first, 40, None, lambda *row: None,
+                        lambda *state: None, T, warmup=10, early=lambda it, g=gradients("subset"): g if it < 10 else None)
+        assert calls == ["subset"] * max(10 - first, 0) + ["whole"] * (40 - max(first, 10))
+    assert np.all(np.abs(out["m"] - goal["m"]) < np.abs(goal["m"]))      # it moved towards the goal
+
+
+def test_the_subsets_read_in_turn_the_warm_up_first_then_each_offset_until_the_reweighing(monkeypatch):
+    """Which pixels each Adam iteration reads (_subset_gradients): the warm-up subset 0, then
+    with cfg.subset_until the offsets 0..k-1 in turn, then every pixel; both stop at the
+    reweighing (its noise weights and prior live in the whole problem); none at a stride of 1."""
+    import bumpfit._fit.driver as F
+    monkeypatch.setattr(F, "gradient_function", lambda objective, freeze: objective)
+    monkeypatch.setattr(F, "partial_context", lambda grads, context: context[0])     # -> the subset itself
+    subsets = lambda stage, offset=0: ("subset", offset)
+    read = lambda cfg, warmup=6, start=0, last=True: [
+        (lambda e: e and e(it))(F._subset_gradients(subsets, 0, cfg, warmup, start, last, None, None, None))
+        for it in range(20)]
+    cycle = FitConfig(subset_stride=3, subset_until=14)
+    assert read(cycle) == [("subset", 0)] * 6 + [("subset", it % 3) for it in range(6, 14)] + [None] * 6
+    assert read(FitConfig(subset_stride=3)) == [("subset", 0)] * 6 + [None] * 14
+    assert read(replace(cycle, reweigh_at=10))[9:11] == [("subset", 0), None]
+    assert read(replace(cycle, reweigh_at=10), last=False)[13:15] == [("subset", 1), None]
+    assert read(replace(cycle, reweigh_at=4))[3:5] == [("subset", 0), None]
+    assert F._subset_gradients(subsets, 0, cycle, 6, 14, True, None, None, None) is None       # resumed past both
+    assert F._subset_gradients(lambda *a: None, 0, cycle, 6, 0, True, None, None, None) is None
+
+
+def test_the_material_warm_up_runs_on_a_subset_and_fits_as_the_whole_does(T, monkeypatch):
+    """cfg.subset_stride: the material warm-up (and lobe auto's) on one pixel in k, then the
+    rest on every pixel; on noise-free targets the material and height come out as with the
+    warm-up on every pixel, and as with the iterations after it cycling through the k subsets
+    (cfg.subset_until) too."""
+    import drjit as dr
+    import bumpfit._fit.driver as F
+    made = []
+
+    class Recorded(ShaderProblem):
+        def __init__(self, *a, pixel_stride=1, pixel_offset=0, **k):
+            made.append((pixel_stride, pixel_offset))
+            super().__init__(*a, pixel_stride=pixel_stride, pixel_offset=pixel_offset, **k)
+    monkeypatch.setattr(F, "ShaderProblem", Recorded)
+    start, lights, targets, truth = specular_targets(T, "phong")
+    cfg = FitConfig(iterations=600, schedule=((16, 32),), levels=3, fit_albedo="constant", fit_specular=True,
+                    material_warmup=100)
+    runs, kernels = {}, {}
+    for name, options, problems in (("whole", dict(subset_stride=1), [(1, 0)]),
+                                    ("warm-up", dict(subset_stride=4), [(1, 0), (4, 0)]),
+                                    ("cycled", dict(subset_stride=4, subset_until=400), [(1, 0)] + [(4, j) for j in range(4)])):
+        made.clear()
+        dr.kernel_history()
+        dr.set_flag(dr.JitFlag.KernelHistory, True)
+        try:
+            runs[name] = fit(start, lights, targets, 0.01, replace(cfg, **options), truth=truth, T=T, progress=False)
+        finally:
+            dr.set_flag(dr.JitFlag.KernelHistory, False)
+        # the subsets replay the whole problem's kernels (as literals, the loss's normaliser and
+        # Huber's knee made them all compile again: ~10 s with an empty cache on issue 13's fits)
+        kernels[name] = {k["hash"] for k in dr.kernel_history() if k.get("type") == dr.KernelType.JIT
+                         and k["operation_count"] > 500}
+        assert made == problems, name
+        assert [row["iteration"] for row in runs[name].log] == list(range(1, 601))
+    b = runs["whole"].metrics
+    for name in ("warm-up", "cycled"):
+        assert len(kernels[name]) == len(kernels["whole"]), (name, len(kernels[name]), len(kernels["whole"]))
+        a = runs[name].metrics
+        assert np.allclose(a["fitted_albedo"], b["fitted_albedo"], rtol=0.01), name
+        assert np.allclose(a["fitted_albedo"], (0.7, 0.5, 0.3), rtol=0.02), name
+        assert a["fitted_ks"] == pytest.approx(b["fitted_ks"], rel=0.02), name
+        assert a["height_rel_rmse"] < 1.2 * b["height_rel_rmse"] + 0.01, (name, a["height_rel_rmse"], b["height_rel_rmse"])
+
+
 def test_an_index_that_enters_nothing_is_not_reported_as_fitted(T):
     """With Blinn-Phong and a recovered falloff the coat's index enters no term (GGX's Fresnel
     and a coat without a falloff read it), so metrics.json must not report its start as fitted."""

@@ -43,6 +43,12 @@ class FitConfig:
     fit_falloff: bool = False             # recover the diffuse term's falloff towards grazing (Material.falloff)
     material_lr_scale: float = 10.0       # the material unknowns' step relative to lr (see _run_adam)
     material_warmup: int = 150             # iterations in which only the material unknowns move
+    subset_stride: int = 4                # the warm-ups (material_warmup, lobe auto's) read one pixel in this many
+                                          # (a few global unknowns need few pixels; 1: all), and so do the
+                                          # iterations before subset_until; shader backend, not a per-texel albedo
+    subset_until: int = 0                 # > 0: each stage's Adam iterations before this one (after the warm-up) cycle
+                                          # through subset_stride disjoint subsets of the pixels, each at about
+                                          # 1/subset_stride of an iteration's cost (minibatches; README: the demo)
     polish_iterations: int = 0            # adam: the last stage's final iterations as L-BFGS on the height alone
     env_blur: tuple = ()                  # per stage, the environment's blur in degrees (0: sharp): a continuation
     levels: int = 5                       # pyramid levels of the height parametrisation (1: plain texels)
@@ -140,6 +146,11 @@ class FitConfig:
                                "residuals: pass --reweigh-at (and --noise-from residuals), or --height-prior 0")
         if not (self.huber_delta > 0 and np.isfinite(self.huber_delta)):
             raise BumpfitError(f"--huber-delta must be > 0, got {self.huber_delta}")
+        if self.subset_stride < 1:
+            raise BumpfitError(f"--subset-stride must be at least 1, got {self.subset_stride}")
+        if self.subset_until < 0 or (self.subset_until and (self.backend != "shader" or self.optimizer != "adam")):
+            raise BumpfitError("--subset-until must be >= 0, and is implemented for the shader backend with "
+                               "--optimizer adam")
         if self.levels < 1:
             raise BumpfitError("levels must be at least 1")
         if not self.schedule or any(min(s) < 1 for s in self.schedule):

@@ -66,19 +66,42 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
     else:
         problem = ShaderProblem(scene, lights, targets, height_scale, cfg, T, pixel_mask=pixel_mask, cameras=cameras,
                                 env_rotations=env_rotations)
-    sharp_problem, stage_problems = problem, {}
+    stage_problems, subset_problems, stage_scenes = {0.0: problem}, {}, {0.0: scene}
+
+    def blur_of(stage):
+        """With cfg.env_blur, the stage's environment blur in degrees (a continuation: a sharp
+        probe's mirror and glossy terms make the loss non-convex in the normal); else 0."""
+        return (cfg.env_blur[stage] if cfg.env_blur else 0.0) if scene.environment is not None else 0.0
+
+    def stage_scene(blur):
+        if blur not in stage_scenes:
+            stage_scenes[blur] = replace(scene, environment=blurred_environment(scene.environment, blur))
+        return stage_scenes[blur]
 
     def problem_for(stage):
-        """The stage's problem: with cfg.env_blur, its environment blurred (a continuation:
-        a sharp probe's mirror and glossy terms make the loss non-convex in the normal)."""
-        blur = cfg.env_blur[stage] if cfg.env_blur else 0.0
-        if not blur or scene.environment is None:
-            return sharp_problem
+        """The stage's problem (its environment blurred by blur_of(stage))."""
+        blur = blur_of(stage)
         if blur not in stage_problems:
-            stage_problems[blur] = ShaderProblem(
-                replace(scene, environment=blurred_environment(scene.environment, blur)), lights, targets,
-                height_scale, cfg, T, pixel_mask=pixel_mask, cameras=cameras, env_rotations=env_rotations)
+            stage_problems[blur] = ShaderProblem(stage_scene(blur), lights, targets, height_scale, cfg, T,
+                                                 pixel_mask=pixel_mask, cameras=cameras, env_rotations=env_rotations)
         return stage_problems[blur]
+
+    def subset_problem(stage, offset=0):
+        """The stage's problem on one pixel in cfg.subset_stride, from the offset-th on (its
+        material warm-ups: the height is held, and a few global unknowns need few pixels; and
+        cfg.subset_until's iterations), with the whole problem's Huber knee and kernels
+        (ShaderProblem.loss_constants). None where the whole problem stands: a stride of 1, a
+        per-texel albedo (its texels need every pixel), or the Mitsuba backend (no such subset)."""
+        whole = problem_for(stage)
+        if cfg.subset_stride == 1 or cfg.fit_albedo == "texel" or not isinstance(whole, ShaderProblem):
+            return None
+        key = (blur_of(stage), offset)
+        if key not in subset_problems:
+            subset_problems[key] = ShaderProblem(
+                stage_scene(key[0]), lights, targets, height_scale, cfg, T, pixel_mask=pixel_mask, cameras=cameras,
+                env_rotations=env_rotations, pixel_stride=cfg.subset_stride, pixel_offset=offset,
+                huber_knee=whole.huber_delta)
+        return subset_problems[key]
     wrap_u = scene.surface.wrap_u
     stage_iters = cfg.stage_iterations()
     reweighed = {}          # cfg.reweigh_at: the noise weights' spread, for the metrics
@@ -164,7 +187,7 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                 # each lobe's warm-up run; the winner's is this stage's warm-up, logged as such
                 start_values, warmup = dict(variables), cfg.adam_share(s)[1]
                 mparam, variables["m"], lobe_choice, rows, warmed_adam = _choose_lobe(
-                    objective, problem, param, variables["x"], material_param, cfg,
+                    objective, subset_problem(s) or problem, param, variables["x"], material_param, cfg,
                     warmup or LOBE_CHOICE_ITERATIONS, T, bar, counted=bool(warmup),
                     on_interrupt=lambda *a: save(0, start_values, None))
                 if warmup:
@@ -217,10 +240,12 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                     bar.refresh()
                     return adam_iters
                 last = s + 1 == len(cfg.schedule)
+                early = _subset_gradients(subset_problem, s, cfg, warmup, start_it, last, objective, param, mparam)
                 if start_it < adam_iters:
                     variables = _run_adam(grads, param, cfg, variables, start_it, adam_iters,
                                           adam_state, record, save, T, warmup=warmup,
-                                          reweigh=reweigh if cfg.reweigh_at and last else None)
+                                          reweigh=reweigh if cfg.reweigh_at and last else None, early=early)
+                subset_problems.clear()         # (their lanes: a whole problem's more memory)
                 if polish:
                     # the height's low frequencies converge slowly under Adam (its steps do not
                     # shrink with the curvature): quasi-Newton steps on the height, material held
@@ -308,6 +333,32 @@ def blurred_environment(env, sigma_deg: float):
     return LatLongEnvironment(out.astype(np.float32), T=env.T, to_world=env.rotation, scale=env.scale)
 
 
+def _subset_gradients(subset_problem, stage, cfg, warmup, start_it, last, objective, param, mparam):
+    """For _run_adam's ``early``: iteration -> the gradients of the pixel subset it reads, or
+    None for the whole problem's. The warm-up reads subset_problem(stage)'s pixels, the
+    iterations after it before cfg.subset_until each of cfg.subset_stride disjoint subsets in
+    turn; both stop at the reweighing, whose weights (and prior) the whole problem holds."""
+    k = cfg.subset_stride
+    end_warm, end_cycle = warmup, cfg.subset_until
+    if cfg.reweigh_at and last:
+        end_warm, end_cycle = min(end_warm, cfg.reweigh_at), min(end_cycle, cfg.reweigh_at)
+    if max(end_warm, end_cycle) <= start_it or subset_problem(stage) is None:
+        return None
+    cache = {}
+
+    def grads_of(offset):
+        if offset not in cache:
+            cache[offset] = partial_context(gradient_function(objective, freeze=True),
+                                            (subset_problem(stage, offset), param, mparam))
+        return cache[offset]
+
+    def early(it):
+        if it < end_warm:
+            return grads_of(0)
+        return grads_of(it % k) if it < end_cycle else None
+    return early
+
+
 def partial_context(grads, context):
     return lambda variables: grads(variables, context)
 
@@ -346,14 +397,16 @@ def _choose_lobe(objective, problem, param, x, material_param, cfg, n_iters, T, 
 
 
 def _run_adam(grads, param, cfg, variables, start_it, n_iters, adam, record, save, T, warmup=0, reweigh=None,
-              final=None):
+              final=None, early=None):
     """Adam over named variables ('x': height coefficients, 'm': material unknowns); ``grads``
     is a :func:`gradient_function`. For the first ``warmup`` iterations only the material moves:
     from a grey start, the first steps' residual is the material's, and a height free to move
     then bends the normals to explain it, and keeps the bend (measured: README). ``reweigh``
     (values -> None, or a new end for Adam: cfg.extend_at_snr) is called at iteration
     cfg.reweigh_at, or at a resume past it (then it sets the weights the checkpoint kept). ``final``
-    (a dict), if given, receives the Adam states at the end, for a run that goes on from them."""
+    (a dict), if given, receives the Adam states at the end, for a run that goes on from them.
+    ``early`` (iteration -> gradients, or None for ``grads``): those of a subset of the pixels
+    (_subset_gradients)."""
     from drjit.opt import Adam
     opt = Adam(lr=cfg.lr)
     for key, value in variables.items():
@@ -376,7 +429,7 @@ def _run_adam(grads, param, cfg, variables, start_it, n_iters, adam, record, sav
             dr.make_opaque(values)          # evaluated, so a frozen loss sees the same layout every time
             if reweigh is not None and (it == cfg.reweigh_at or (it == start_it and it > cfg.reweigh_at)):
                 n_iters = reweigh(values) or n_iters
-            loss, g = grads(values)
+            loss, g = ((early and early(it)) or grads)(values)
             for k in variables:
                 dr.set_grad(opt[k], g[k])
             opt.step()

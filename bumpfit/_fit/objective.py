@@ -16,7 +16,8 @@ def _residual_loss(r, kind, delta):
     if kind == "l1":
         return dr.sqrt(r * r + 1e-12)
     a = dr.abs(r)
-    return dr.select(a < delta, 0.5 * r * r / delta, a - 0.5 * delta)
+    # (one division by the knee, not one a lane: it may be an opaque input of the kernel)
+    return dr.select(a < delta, r * r * (0.5 / delta), a - 0.5 * delta)
 
 
 class Objective:

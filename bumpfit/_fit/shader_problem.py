@@ -108,14 +108,17 @@ def texel_order(uv, texels):
 
 
 def view_samples(scene, T, supersample=1, pixel_mask=None, min_view_cos=0.0, neighbours=False,
-                 texels=None) -> ViewSamples:
+                 texels=None, stride=1, offset=0) -> ViewSamples:
     """The loss's lanes of ``scene``'s camera: whole surface pixels, within ``pixel_mask``, and
     seen at n . v >= ``min_view_cos`` on the smooth surface at every sub-sample (grazing views
     are where bump mapping and any BRDF model are least right: a path tracer's Fresnel rim, the
     silhouette). ``neighbours``: also each pixel's four neighbours (the pixel-area correction
     reads them). ``texels``: the (H, W) height map the lanes will look up, to order the pixels
     by texel (texel_order; None: the frame's raster order); every reader goes through
-    ``pixels``, so the order changes costs, not results. The full frame is traced only for its
+    ``pixels``, so the order changes costs, not results. ``stride``, ``offset``: only every
+    stride-th of those pixels in that order from the offset-th on (a subset spread over the
+    surface; the strides' offsets part the pixels; the whole-pixel count, the loss's
+    normaliser, scaled alike). The full frame is traced only for its
     hit mask (and n . v); the lanes' geometry is traced again on the lanes alone: the full
     frame's, kept while the lanes were gathered from it, set the problem's peak memory (24
     floats a sample: 25 MB at 512^2)."""
@@ -133,6 +136,11 @@ def view_samples(scene, T, supersample=1, pixel_mask=None, min_view_cos=0.0, nei
     if texels is not None and pixels.size:
         uv = np.stack([np.array(c, dtype=np.float64).reshape(-1, n)[pixels, 0] for c in (hits.sp.uv.x, hits.sp.uv.y)], 1)
         pixels = pixels[texel_order(uv, texels)]
+    whole_count = int(whole.sum())
+    if stride > 1 and pixels.size:
+        kept = pixels[offset % stride::stride]
+        whole_count = max(int(round(whole_count * kept.size / pixels.size)), 1)
+        pixels = kept
     # one lane per sub-sample, a pixel's n sub-samples side by side (the trace's own order): one
     # shading expression for all of them, averaged by block sums. Unrolled per lane instead, the
     # kernels grew with n^2 and 2 x 2 sub-samples cost 5.6x one (and 52 s to record), not 4x
@@ -146,7 +154,7 @@ def view_samples(scene, T, supersample=1, pixel_mask=None, min_view_cos=0.0, nei
     dr.make_opaque(hit, pixel_id, sub_sample)   # evaluated: a frozen loss captures them
     lanes = Hits(d=d, hit=hit, sp=sub, supersample=1, width=len(pixels) * n, height=1, samples_per_pixel=n,
                  pixel_id=pixel_id, sub_sample=sub_sample)
-    return ViewSamples(pixels=pixels, hits=lanes, surface_pixels=len(pixels), whole_pixels=int(whole.sum()),
+    return ViewSamples(pixels=pixels, hits=lanes, surface_pixels=len(pixels), whole_pixels=whole_count,
                        block=n, neighbours=lane_neighbours(pixels, camera.width, camera.height, T) if neighbours else None)
 
 
@@ -289,13 +297,17 @@ class ShaderProblem(Objective):
 
     ``cameras`` / ``env_rotations``: per image, its own camera and the environment's rotation
     (a turntable view), or None for the scene's. Images that share both form one view, whose
-    rays are traced once; the cost is one kernel per view, linear in the number of images."""
+    rays are traced once; the cost is one kernel per view, linear in the number of images.
+
+    ``pixel_stride``, ``pixel_offset``: the loss reads only every stride-th of a view's pixels
+    (view_samples); ``huber_knee``: Huber's knee in radiance, where already known (such a subset
+    takes the whole problem's, so that both minimise the same loss per pixel)."""
 
     freezable = True
-    DRJIT_STRUCT = {"views": list, "height_prior_weights": object}
+    DRJIT_STRUCT = {"views": list, "height_prior_weights": object, "loss_constants": object}
 
     def __init__(self, scene, lights, targets, height_scale, cfg: FitConfig, T, pixel_mask=None, cameras=None,
-                 env_rotations=None):
+                 env_rotations=None, pixel_stride=1, pixel_offset=0, huber_knee=None):
         self.scene, self.lights, self.cfg, self.T = scene, lights, cfg, T
         self.height_scale = float(height_scale)
         self.wrap_u = scene.surface.wrap_u
@@ -317,7 +329,8 @@ class ShaderProblem(Objective):
                 vscene = replace(vscene, environment=scene.environment.with_frame(
                     to_world=np.asarray(rotation, float)[:3, :3], opaque_identity=len(groups) > 1))
             samples = view_samples(vscene, T, cfg.supersample, pixel_mask, cfg.min_view_cos,
-                                   neighbours=cfg.pixel_area == "corrected", texels=cfg.schedule[-1])
+                                   neighbours=cfg.pixel_area == "corrected", texels=cfg.schedule[-1],
+                                   stride=pixel_stride, offset=pixel_offset)
             idx = samples.pixels
             tg = [T.Array3(*(aligned_float(T, targets[k].reshape(-1, 3)[idx, c]) for c in range(3)))
                   for k in images]
@@ -350,11 +363,15 @@ class ShaderProblem(Objective):
         self.n_values = max(sum(float(v.samples.whole_pixels) * len(v.images) for v in self.views), 1.0) * 3
         # Huber's knee in radiance: relative to the targets' mean over the loss's lanes, so that
         # it follows the photographs' exposure (only the Huber loss reads it)
-        self.huber_delta = None
-        if cfg.loss == "huber":
+        self.huber_delta = huber_knee
+        if cfg.loss == "huber" and huber_knee is None:
             lane_sum = sum(float(dr.sum(dr.sum(t))[0]) for v in self.views for t in v.targets)
             lanes = sum(3.0 * v.samples.surface_pixels * len(v.images) for v in self.views)
             self.huber_delta = cfg.huber_delta * max(lane_sum / max(lanes, 1.0), 1e-12)
+        # the loss's normaliser and Huber's knee as opaque inputs, not literals folded into the
+        # kernels: a problem on a subset of the pixels (pixel_stride) then replays the same
+        # kernels, compiled once, where literals would compile them all again
+        self.loss_constants = dr.opaque(T.Array2, (1.0 / self.n_values, self.huber_delta or 1.0))
 
     def _trace(self, scene):
         hits = trace(scene, self.T, self.cfg.supersample)
@@ -688,6 +705,7 @@ class ShaderProblem(Objective):
         each evaluation (variable projection): joint descent on it and the height was slow, the
         albedo's error bending the normals for hundreds of iterations (measured: README)."""
         cfg = self.cfg
+        inv_values, huber_knee = self.loss_constants
         data = 0.0
         for view, images in zip(self.views, self.model_images(values, shape, material, env_scale)):
             if images is None:
@@ -701,12 +719,12 @@ class ShaderProblem(Objective):
                     r = r * dr.sqrt(view.weights[k])
                 term = 0.0
                 for c in range(3):
-                    term = term + _residual_loss(r[c], cfg.loss, self.huber_delta)
+                    term = term + _residual_loss(r[c], cfg.loss, huber_knee)
                 per_lane = per_lane + term
             data = data + dr.sum(per_lane)
         if isinstance(data, float):        # no lane at all: still a Dr.Jit value of the unknowns
             data = 0.0 * dr.mean(values)
-        data = data / self.n_values
+        data = data * inv_values
         if cfg.smoothness or cfg.height_prior:
             du, dv = self.height_field(values, shape).derivative_buffers("backward")
             slopes = dr.mean(du * du + dv * dv)
