@@ -43,7 +43,8 @@ class DemoConfig:
     sun_elevation: float = 40.0
     sun_azimuth: float = 60.0
     env_scale: float = 0.3              # the room's radiance against sunsky's outdoor level (README)
-    iterations: int = 260               # 200 left seed 0's low-pass error unsettled (0.038 against 0.027, README)
+    iterations: int = 300               # 200 left seed 0's low-pass error unsettled (0.038 against 0.027, README)
+    subset_until: int = 220             # the iterations before this one read a quarter of the pixels in turn (README)
     lr: float = 0.03                    # Adam's first step, decaying to a tenth
     supersample: int = 2                # the fit's sub-samples per pixel side: the photographs average their pixels
     material_warmup: int = 60
@@ -57,8 +58,8 @@ class DemoConfig:
 
     @classmethod
     def quick(cls):
-        return cls(texels=(32, 64), image=64, rings=(5.0,), views=3, lights=2, spp=32, iterations=80, supersample=1,
-                   material_warmup=30, polish=0, levels=4, gif_size=384, gif_frames=4, gif_spp=8)
+        return cls(texels=(32, 64), image=64, rings=(5.0,), views=3, lights=2, spp=32, iterations=80, subset_until=0,
+                   supersample=1, material_warmup=30, polish=0, levels=4, gif_size=384, gif_frames=4, gif_spp=8)
 
 
 def orange_scene(cfg: DemoConfig, seed: int, env, T):
@@ -151,6 +152,7 @@ def demo_fit_config(cfg: DemoConfig, **overrides):
     H, W = cfg.texels
     return replace(FitConfig(iterations=cfg.iterations, lr=cfg.lr, supersample=cfg.supersample, schedule=((H, W),), normal_model="tangent", scheme="bilinear",
                              levels=cfg.levels, fit_albedo="constant", fit_specular=True, lobe="ggx", fit_ior=True,
+                             subset_until=cfg.subset_until,
                              fit_env_scale=True, fit_falloff=True, material_warmup=cfg.material_warmup,
                              polish_iterations=cfg.polish, loss="huber", huber_delta=cfg.huber_delta,
                              shared_weight=cfg.shared_weight,
