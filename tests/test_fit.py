@@ -563,6 +563,30 @@ def test_frozen_loss_replays_what_an_unfrozen_evaluation_gives(T):
         problem.views[0].targets = list(problem.views[0].targets)
 
 
+def test_a_views_lights_reach_the_loss_as_one_array_and_unpack_to_their_values(T):
+    """A view's lights enter the loss as one device array (View.light_pack: a frozen loss walks
+    each input array on every call, and 8 lights as size-1 vectors were 48 of them), read back
+    as each light's fields in order, a scalar broadcast to the three channels."""
+    import drjit as dr
+    from bumpfit._fit.shader_problem import pack_lights, unpack_lights
+    from bumpfit._scene.scene import DirectionalLight, PointLight
+    lights = [PointLight(position=(1.0, 2.0, 3.0), intensity=(4.0, 5.0, 6.0)),
+              DirectionalLight(direction=(0.0, 0.6, 0.8), irradiance=2.5)]
+    pack = pack_lights(lights, T)
+    assert dr.width(pack) == 12
+    point, sun = unpack_lights(lights, pack, T)
+    assert (type(point), type(sun)) == (PointLight, DirectionalLight)
+    for got, want in ((point.position, (1, 2, 3)), (point.intensity, (4, 5, 6)), (sun.direction, (0, 0.6, 0.8)),
+                      (sun.irradiance, (2.5, 2.5, 2.5))):
+        assert np.allclose(np.array(got).ravel(), want)
+    scene, lights, targets, _ = tiny_problem(T, texels=(8, 16), image=32, lights=3)
+    view = ShaderProblem(scene, lights, targets, 0.01, FitConfig(schedule=((8, 16),)), T).views[0]
+    assert sum(a is view.light_pack for a in view.fixed_inputs) == 1 and dr.width(view.light_pack) == 18
+    for host, device in zip(lights, view.device_lights(T)):
+        assert np.allclose(np.array(device.position).ravel(), host.position, rtol=1e-6)
+        assert np.allclose(np.array(device.intensity).ravel(), host.intensity, rtol=1e-6)
+
+
 def test_lanes_in_texel_order_change_costs_not_results(T, monkeypatch):
     """The loss's lanes are ordered by the texel their bilinear footprint starts at, row by row
     of the height map (so the lookup's backward scatter-adds find a packet's lanes on few

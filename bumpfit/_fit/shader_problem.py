@@ -5,8 +5,8 @@ depend on the height, so they are traced once, and only the pixels that lie whol
 surface (and inside the caller's mask) are kept. Each sub-sample of a kept pixel is one lane,
 a pixel's side by side; each lane's normal is computed once and shared by every light, block
 sums average a pixel's lanes, and one reduction per view sums the loss. Lights are opaque
-kernel inputs, not literals, so problems that differ only in their light positions reuse one
-compiled kernel.
+kernel inputs (one array a view, pack_lights), not literals, so problems that differ only in
+their light positions reuse one compiled kernel.
 """
 
 from __future__ import annotations
@@ -25,6 +25,29 @@ from .._base.errors import BumpfitError
 from .config import FitConfig
 from .objective import Objective, _residual_loss
 from .observe import observed_mask
+
+
+def pack_lights(lights, T):
+    """The lights' vectors (each field of each light, 3 floats) as one opaque device Float, read
+    back by unpack_lights. A frozen loss walks every array it is given on every call (~0.3 us
+    each here): a view's 8 lights as size-1 vectors were 48 of its ~100 inputs, more than the
+    one array and the small kernel that unpacks it cost (README: the profile)."""
+    values = [float(c) for light in lights for f in fields(light)
+              for c in np.broadcast_to(np.asarray(getattr(light, f.name), float), 3)]
+    pack = aligned_float(T, np.asarray(values or [0.0], np.float32))
+    dr.make_opaque(pack)
+    return pack
+
+
+def unpack_lights(lights, pack, T):
+    """``lights`` (host values) with their vectors read from ``pack`` (pack_lights), evaluated
+    in one kernel of one lane: a kernel that shades with them then reads one scalar each, where
+    gathers left in it would run on every lane."""
+    scalars = [dr.gather(T.Float, pack, i) for i in range(3 * sum(len(fields(light)) for light in lights))]
+    dr.eval(scalars)
+    it = iter(scalars)
+    return [type(light)(**{f.name: T.Array3(next(it), next(it), next(it)) for f in fields(light)})
+            for light in lights]
 
 
 def device_light(light, T):
@@ -240,7 +263,7 @@ class View:
     samples: ViewSamples
     images: list                # indices into the problem's targets
     lights: list                # the lights of those images, host values
-    device_lights: list
+    light_pack: object          # their vectors on the device (pack_lights; device_lights() reads them)
     targets: list               # per image, Array3 over the lanes
     weights: list = None        # per image, Float over the lanes (cfg.noise_weight, cfg.reweigh_at), or None
     prior_weights: list = None  # cfg.reweigh_at: per image, the weights before reweigh_by_noise (numpy)
@@ -256,7 +279,7 @@ class View:
     # weights (replaced by reweighing) and the environment are read where they are.
     DRJIT_STRUCT = {"fixed_inputs": tuple, "weights": object, "environment": object}
 
-    _FIXED = ("samples", "device_lights", "targets")
+    _FIXED = ("samples", "light_pack", "targets")
 
     def __post_init__(self):
         self.fixed_inputs = tuple(array_leaves(tuple(getattr(self, name) for name in self._FIXED)))
@@ -271,6 +294,10 @@ class View:
     @property
     def environment(self):
         return self.scene.environment
+
+    def device_lights(self, T):
+        """The view's lights as device values, unpacked from light_pack (one small kernel)."""
+        return unpack_lights(self.lights, self.light_pack, T)
 
 
 def array_leaves(tree, out=None):
@@ -352,7 +379,7 @@ class ShaderProblem(Objective):
             if vscene.environment is not None:       # computed now: a frozen loss may only read what exists
                 lighting_of(vscene.environment, cfg.env)
             self.views.append(View(scene=vscene, samples=samples, images=images, lights=vlights,
-                                   device_lights=[device_light(light, T) for light in vlights], targets=tg,
+                                   light_pack=pack_lights(vlights, T), targets=tg,
                                    weights=weights, prior_weights=[np.array(w, dtype=np.float64) for w in weights]
                                    if cfg.reweigh_at else None))
         # cfg.height_prior: the prior's weights on the height and on its slopes, 0 until
@@ -446,7 +473,7 @@ class ShaderProblem(Objective):
         [per light] or, with ``split``, [diffuse per unit albedo per light, the rest per light]."""
         T, cfg = self.T, self.cfg
         scene = _spread(scene, view.samples.surface_pixels * view.samples.block, T)
-        K = len(view.device_lights)
+        K = len(view.lights)
         sums = [[None] * K, [None] * K] if split else [[None] * K]     # per part and light, per lane
         hs = view.samples.hits
         normal, _ = shade_normals(scene, hs, T, cfg.normal_model, cfg.scheme)
@@ -454,7 +481,7 @@ class ShaderProblem(Objective):
         # term gives both parts of the split
         env = environment_term(scene, hs, normal, T, cfg.env, parts=split)
         env = None if env is None else (env if split else (env,))
-        for k, light in enumerate(view.device_lights):
+        for k, light in enumerate(view.device_lights(T)):
             rad = shade(scene, hs, normal, light, T, parts=split)
             for p, part in enumerate(rad if split else (rad,)):
                 sums[p][k] = part + env[p] if env is not None else part
