@@ -352,6 +352,11 @@ def test_the_material_warm_up_runs_on_a_subset_and_fits_as_the_whole_does(T, mon
                          and k["operation_count"] > 500}
         assert made == problems, name
         assert [row["iteration"] for row in runs[name].log] == list(range(1, 601))
+    # the log says which iterations read a subset: the warm-up's 100, and the cycle's up to the 400th
+    share = lambda name: [row["pixels_read"] for row in runs[name].log]
+    assert share("whole") == [1.0] * 600
+    assert share("warm-up") == [0.25] * 100 + [1.0] * 500
+    assert share("cycled") == [0.25] * 400 + [1.0] * 200
     b = runs["whole"].metrics
     for name in ("warm-up", "cycled"):
         assert len(kernels[name]) == len(kernels["whole"]), (name, len(kernels[name]), len(kernels["whole"]))

@@ -158,11 +158,15 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
             start_it = state["it"] if resuming else 0
             adam_state = state["adam"] if resuming else None
 
-            def log_row(it, loss, height_of, seconds=None):
+            reading = {"pixels": 1.0}       # the share of the pixels the iteration's loss read (subsets)
+
+            def log_row(it, loss, height_of, seconds=None, pixels=None):
                 """Log one iteration; height_of() gives the current height (D units), asked for
-                only when metrics are due."""
+                only when metrics are due. ``pixels_read``: a subset's loss (cfg.subset_stride)
+                estimates the whole's from a share of its pixels, so it is noisier there."""
                 row = {"stage": s, "iteration": sum(stage_iters[:s]) + it + 1, "resolution": f"{shape[0]}x{shape[1]}",
-                       "seconds": time.perf_counter() - t_start if seconds is None else seconds, "loss": loss}
+                       "seconds": time.perf_counter() - t_start if seconds is None else seconds, "loss": loss,
+                       "pixels_read": reading["pixels"] if pixels is None else pixels}
                 if truth_s is not None and ((it + 1) % 10 == 0 or it + 1 == stage_total[s]):
                     row.update(height_metrics(height_of().reshape(shape) * height_scale, truth_s, scored))
                 log.append(row)
@@ -192,8 +196,9 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                     on_interrupt=lambda *a: save(0, start_values, None))
                 if warmup:
                     start = np.array(param.compose(T.Float(np.asarray(variables["x"], np.float32))), np.float64)
+                    share = 1.0 / cfg.subset_stride if subset_problem(s) is not None else 1.0
                     for it, loss, seconds in rows:
-                        log_row(it, loss, lambda: start, seconds - t_start)
+                        log_row(it, loss, lambda: start, seconds - t_start, pixels=share)
                     start_it, adam_state = warmup, warmed_adam
                 choose_lobe = False
             grads = partial_context(gradient_function(objective, freeze=problem.freezable), (problem, param, mparam))
@@ -241,11 +246,18 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                     return adam_iters
                 last = s + 1 == len(cfg.schedule)
                 early = _subset_gradients(subset_problem, s, cfg, warmup, start_it, last, objective, param, mparam)
+
+                def early_read(it):
+                    subset = early(it)
+                    reading["pixels"] = 1.0 / cfg.subset_stride if subset is not None else 1.0
+                    return subset
                 if start_it < adam_iters:
                     variables = _run_adam(grads, param, cfg, variables, start_it, adam_iters,
                                           adam_state, record, save, T, warmup=warmup,
-                                          reweigh=reweigh if cfg.reweigh_at and last else None, early=early)
+                                          reweigh=reweigh if cfg.reweigh_at and last else None,
+                                          early=early_read if early else None)
                 subset_problems.clear()         # (their lanes: a whole problem's more memory)
+                reading["pixels"] = 1.0
                 if polish:
                     # the height's low frequencies converge slowly under Adam (its steps do not
                     # shrink with the curvature): quasi-Newton steps on the height, material held
