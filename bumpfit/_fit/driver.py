@@ -174,7 +174,9 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
 
             def record(it, loss, height_of):
                 row = log_row(it, loss, height_of)
-                bar.set_postfix(res=row["resolution"], loss=f"{loss:.3e}", refresh=False)
+                # a subset's loss is an estimate from its share of the pixels: say so beside it
+                share = {"pixels": f"1/{cfg.subset_stride}"} if row["pixels_read"] < 1 else {}
+                bar.set_postfix(res=row["resolution"], loss=f"{loss:.3e}", **share, refresh=False)
                 bar.update(1)
 
             def save(it, vals, adam):
@@ -190,13 +192,15 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
             if choose_lobe:         # (fit_specular implies Adam: FitConfig.validate)
                 # each lobe's warm-up run; the winner's is this stage's warm-up, logged as such
                 start_values, warmup = dict(variables), cfg.adam_share(s)[1]
+                subset = subset_problem(s)
                 mparam, variables["m"], lobe_choice, rows, warmed_adam = _choose_lobe(
-                    objective, subset_problem(s) or problem, param, variables["x"], material_param, cfg,
+                    objective, subset or problem, param, variables["x"], material_param, cfg,
                     warmup or LOBE_CHOICE_ITERATIONS, T, bar, counted=bool(warmup),
-                    on_interrupt=lambda *a: save(0, start_values, None))
+                    on_interrupt=lambda *a: save(0, start_values, None),
+                    pixels=f"1/{cfg.subset_stride}" if subset is not None else None)
                 if warmup:
                     start = np.array(param.compose(T.Float(np.asarray(variables["x"], np.float32))), np.float64)
-                    share = 1.0 / cfg.subset_stride if subset_problem(s) is not None else 1.0
+                    share = 1.0 / cfg.subset_stride if subset is not None else 1.0
                     for it, loss, seconds in rows:
                         log_row(it, loss, lambda: start, seconds - t_start, pixels=share)
                     start_it, adam_state = warmup, warmed_adam
@@ -375,7 +379,8 @@ def partial_context(grads, context):
     return lambda variables: grads(variables, context)
 
 
-def _choose_lobe(objective, problem, param, x, material_param, cfg, n_iters, T, bar, counted, on_interrupt):
+def _choose_lobe(objective, problem, param, x, material_param, cfg, n_iters, T, bar, counted, on_interrupt,
+                 pixels=None):
     """cfg.lobe "auto": each specular lobe's material warmed up alone (``n_iters`` Adam steps,
     the height held at ``x``) and the one whose loss ends lower kept. Neither lobe mimics the
     other: GGX fitted to a Blinn-Phong material bent the height to 4.0 x its spread, Blinn-Phong
@@ -383,7 +388,8 @@ def _choose_lobe(objective, problem, param, x, material_param, cfg, n_iters, T, 
     14x and 300x lower (README). ``counted``: the progress bar already counts one warm-up (the
     winner's stands for the stage's own). Returns (its MaterialParam, its warmed-up values, what
     metrics.json reports: {"lobe", "losses": per lobe, "iterations"}, its (iteration, loss,
-    clock) rows, its Adam states (the stage goes on from them, as from its own warm-up))."""
+    clock) rows, its Adam states (the stage goes on from them, as from its own warm-up)).
+    ``pixels``: the share of the pixels ``problem`` reads, shown beside the loss (a subset's)."""
     from .._scene.scene import LOBES
     losses, warmed = {}, {}
     bar.total += n_iters * (len(LOBES) - 1 if counted else len(LOBES))
@@ -395,7 +401,7 @@ def _choose_lobe(objective, problem, param, x, material_param, cfg, n_iters, T, 
 
         def record(it, loss, height_of):
             rows.append((it, loss, time.perf_counter()))
-            bar.set_postfix(lobe=lobe, loss=f"{loss:.3e}", refresh=False)
+            bar.set_postfix(lobe=lobe, loss=f"{loss:.3e}", **({"pixels": pixels} if pixels else {}), refresh=False)
             bar.update(1)
         values = _run_adam(grads, param, cfg, {"x": x, "m": mparam.initial()}, 0, n_iters, None, record,
                            on_interrupt, T, warmup=n_iters, final=final)
