@@ -158,15 +158,19 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
             start_it = state["it"] if resuming else 0
             adam_state = state["adam"] if resuming else None
 
-            reading = {"pixels": 1.0}       # the share of the pixels the iteration's loss read (subsets)
+            # the share of the pixels the iteration's loss reads: a subset's loss (cfg.subset_stride)
+            # estimates the whole's from its share of them, so it is noisier; logged and shown
+            reading = {"pixels": 1.0}
 
-            def log_row(it, loss, height_of, seconds=None, pixels=None):
+            def share_note():
+                return {"pixels": f"1/{cfg.subset_stride}"} if reading["pixels"] < 1 else {}
+
+            def log_row(it, loss, height_of, seconds=None):
                 """Log one iteration; height_of() gives the current height (D units), asked for
-                only when metrics are due. ``pixels_read``: a subset's loss (cfg.subset_stride)
-                estimates the whole's from a share of its pixels, so it is noisier there."""
+                only when metrics are due."""
                 row = {"stage": s, "iteration": sum(stage_iters[:s]) + it + 1, "resolution": f"{shape[0]}x{shape[1]}",
                        "seconds": time.perf_counter() - t_start if seconds is None else seconds, "loss": loss,
-                       "pixels_read": reading["pixels"] if pixels is None else pixels}
+                       "pixels_read": reading["pixels"]}
                 if truth_s is not None and ((it + 1) % 10 == 0 or it + 1 == stage_total[s]):
                     row.update(height_metrics(height_of().reshape(shape) * height_scale, truth_s, scored))
                 log.append(row)
@@ -174,9 +178,7 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
 
             def record(it, loss, height_of):
                 row = log_row(it, loss, height_of)
-                # a subset's loss is an estimate from its share of the pixels: say so beside it
-                share = {"pixels": f"1/{cfg.subset_stride}"} if row["pixels_read"] < 1 else {}
-                bar.set_postfix(res=row["resolution"], loss=f"{loss:.3e}", **share, refresh=False)
+                bar.set_postfix(res=row["resolution"], loss=f"{loss:.3e}", **share_note(), refresh=False)
                 bar.update(1)
 
             def save(it, vals, adam):
@@ -193,17 +195,17 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                 # each lobe's warm-up run; the winner's is this stage's warm-up, logged as such
                 start_values, warmup = dict(variables), cfg.adam_share(s)[1]
                 subset = subset_problem(s)
+                reading["pixels"] = 1.0 / cfg.subset_stride if subset is not None else 1.0
                 mparam, variables["m"], lobe_choice, rows, warmed_adam = _choose_lobe(
                     objective, subset or problem, param, variables["x"], material_param, cfg,
                     warmup or LOBE_CHOICE_ITERATIONS, T, bar, counted=bool(warmup),
-                    on_interrupt=lambda *a: save(0, start_values, None),
-                    pixels=f"1/{cfg.subset_stride}" if subset is not None else None)
+                    on_interrupt=lambda *a: save(0, start_values, None), note=share_note())
                 if warmup:
                     start = np.array(param.compose(T.Float(np.asarray(variables["x"], np.float32))), np.float64)
-                    share = 1.0 / cfg.subset_stride if subset is not None else 1.0
                     for it, loss, seconds in rows:
-                        log_row(it, loss, lambda: start, seconds - t_start, pixels=share)
+                        log_row(it, loss, lambda: start, seconds - t_start)
                     start_it, adam_state = warmup, warmed_adam
+                reading["pixels"] = 1.0
                 choose_lobe = False
             grads = partial_context(gradient_function(objective, freeze=problem.freezable), (problem, param, mparam))
             # the first call traces the loss and compiles its kernels (~30 s on a 2-core AVX2
@@ -380,7 +382,7 @@ def partial_context(grads, context):
 
 
 def _choose_lobe(objective, problem, param, x, material_param, cfg, n_iters, T, bar, counted, on_interrupt,
-                 pixels=None):
+                 note=None):
     """cfg.lobe "auto": each specular lobe's material warmed up alone (``n_iters`` Adam steps,
     the height held at ``x``) and the one whose loss ends lower kept. Neither lobe mimics the
     other: GGX fitted to a Blinn-Phong material bent the height to 4.0 x its spread, Blinn-Phong
@@ -389,7 +391,7 @@ def _choose_lobe(objective, problem, param, x, material_param, cfg, n_iters, T, 
     winner's stands for the stage's own). Returns (its MaterialParam, its warmed-up values, what
     metrics.json reports: {"lobe", "losses": per lobe, "iterations"}, its (iteration, loss,
     clock) rows, its Adam states (the stage goes on from them, as from its own warm-up)).
-    ``pixels``: the share of the pixels ``problem`` reads, shown beside the loss (a subset's)."""
+    ``note``: shown beside the loss (the share of the pixels a subset's ``problem`` reads)."""
     from .._scene.scene import LOBES
     losses, warmed = {}, {}
     bar.total += n_iters * (len(LOBES) - 1 if counted else len(LOBES))
@@ -401,7 +403,7 @@ def _choose_lobe(objective, problem, param, x, material_param, cfg, n_iters, T, 
 
         def record(it, loss, height_of):
             rows.append((it, loss, time.perf_counter()))
-            bar.set_postfix(lobe=lobe, loss=f"{loss:.3e}", **({"pixels": pixels} if pixels else {}), refresh=False)
+            bar.set_postfix(lobe=lobe, loss=f"{loss:.3e}", **(note or {}), refresh=False)
             bar.update(1)
         values = _run_adam(grads, param, cfg, {"x": x, "m": mparam.initial()}, 0, n_iters, None, record,
                            on_interrupt, T, warmup=n_iters, final=final)
