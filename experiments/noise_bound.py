@@ -117,13 +117,10 @@ def stencil_texels(uv, shape, colour, block, colours):
     return i * W + j
 
 
-def directional(problem, values, shape, direction, T):
-    """Per view, the images' forward-mode derivative along ``direction`` (numpy, K x lanes x 3)."""
+def forward_derivatives(per_view):
+    """Per view, its images' forward-mode derivatives (numpy, K x pixels x 3; None where None),
+    once the unknowns' gradients are seeded."""
     import drjit as dr
-    x = T.Float(values)
-    dr.enable_grad(x)
-    dr.set_grad(x, T.Float(direction))
-    per_view = problem.model_images(x, shape)
     out = []
     for images in per_view:
         if images is None:
@@ -133,6 +130,15 @@ def directional(problem, values, shape, direction, T):
         out.append(np.stack([np.stack([np.array(dr.grad(img[c]), np.float64) for c in range(3)], -1)
                              for img in images]))
     return out
+
+
+def directional(problem, values, shape, direction, T):
+    """Per view, the images' forward-mode derivative along ``direction`` (numpy, K x pixels x 3)."""
+    import drjit as dr
+    x = T.Float(values)
+    dr.enable_grad(x)
+    dr.set_grad(x, T.Float(direction))
+    return forward_derivatives(problem.model_images(x, shape))
 
 
 def jacobian(problem, values, shape, T):
@@ -322,16 +328,7 @@ class MaterialColumns:
             seed[q] = 1.0
             dr.set_grad(m, T.Float(seed))
             material, scale = self.material(m)
-            per_view = self.problem.model_images(T.Float(values), shape, material, scale)
-            out = []
-            for images in per_view:
-                if images is None:
-                    out.append(None)
-                    continue
-                dr.forward_to(images)
-                out.append(np.stack([np.stack([np.array(dr.grad(img[c]), np.float64) for c in range(3)], -1)
-                                     for img in images]))
-            cols.append(out)
+            cols.append(forward_derivatives(self.problem.model_images(T.Float(values), shape, material, scale)))
         return [None if cols[0][v] is None else np.stack([c[v] for c in cols], -1) for v in range(len(cols[0]))]
 
 
