@@ -61,10 +61,19 @@ def fail(message):
     sys.exit(2)
 
 
-def fitted_material(fit_dir, T):
+def fit_metrics_of(fit_dir):
+    """A fit's metrics.json (bumpfit fit --out DIR), or a one-line error."""
+    path = Path(fit_dir) / "metrics.json"
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        fail(f"cannot read {path}: {e}")
+
+
+def fitted_material(fit_dir):
     """The Material and room scale a fit recovered (its metrics.json)."""
     from bumpfit._scene.scene import Material
-    m = json.loads((Path(fit_dir) / "metrics.json").read_text())
+    m = fit_metrics_of(fit_dir)
     if "fitted_albedo" not in m:
         fail(f"{fit_dir}/metrics.json has no fitted material (a fit with the material stated?)")
     material = Material(albedo=tuple(float(a) for a in m["fitted_albedo"]), ks=float(m.get("fitted_ks", 0.0)),
@@ -84,7 +93,7 @@ def problem_of(targets, fit_dir, supersample=None):
     if not targets.material_known:
         if fit_dir is None:
             fail("the targets do not state their material: pass --fit DIR (a fit of them) for the recovered one")
-        material, env_scale = fitted_material(fit_dir, T)
+        material, env_scale = fitted_material(fit_dir)
         scene = replace(scene, material=material)
         if env_scale is not None and scene.environment is not None:
             scene = replace(scene, environment=scene.environment.with_frame(scale=float(env_scale)))
@@ -411,8 +420,8 @@ def main(argv=None):
         fail(str(e))
     if targets.true_height is None:
         fail(f"{args.targets} has no true height: nothing to bound")
-    if second is not None and (len(second.images) != len(targets.images) or
-                               second.images[0].shape != targets.images[0].shape):
+    if second is not None and (len(second.images) != len(targets.images) or repr(second.lights) != repr(targets.lights)
+                               or second.images[0].shape != targets.images[0].shape):
         fail(f"{args.noise_from} is not a second render of {args.targets} (other images)")
     t0 = time.perf_counter()
     problem, cfg, T = problem_of(targets, args.fit, args.supersample)
@@ -462,7 +471,7 @@ def main(argv=None):
                                                        rng.standard_normal((len(v.images), c.shape[0], 3)))
                       for v, c in zip(problem.views, covs)]
 
-    fit_metrics = json.loads((Path(args.fit) / "metrics.json").read_text()) if args.fit else {}
+    fit_metrics = fit_metrics_of(args.fit) if args.fit else {}
     result = {"targets": str(args.targets), "fit": args.fit, "fit_height_rel_rmse": fit_metrics.get("height_rel_rmse"),
               "noise": "two renders' difference" if twin is not None else "residuals' spread between images",
               "observed_fraction": float(observed.mean()), "texels": list(shape), "supersample": cfg.supersample,
