@@ -170,3 +170,30 @@ def test_mitsuba_height_gradient_matches_finite_differences(T, model):
     t /= np.linalg.norm(t)
     fd = central_difference(f, x0, t, 1e-2)     # float32 inputs: the step of the docstring
     assert abs(g @ t - fd) < 0.01 * abs(fd), (g @ t, fd)
+
+
+def test_footprint_mean_height_gradient_matches_finite_differences(T64):
+    """--pixel-area slopes: the height seen through each pixel's footprint (FootprintMean) is
+    differentiated like the height itself."""
+    from bumpfit._scene.height import FootprintMean
+    T = T64
+    scene = _scene(T)
+    n = scene.camera.width * scene.camera.height
+    rng = np.random.default_rng(3)
+    dx, dy = (T.Array2(T.Float(rng.uniform(-0.03, 0.03, n)), T.Float(rng.uniform(-0.03, 0.03, n))) for _ in range(2))
+    shape, x0 = scene.height.shape, scene.height.numpy().ravel()
+
+    def functional(values):
+        hf = HeightField.from_values(values, shape, scene.height.scale, True, T=T)
+        return _image_functional(T, replace(scene, height=FootprintMean(hf, dx, dy)), normal_model="tangent",
+                                 scheme="bilinear")
+    values = T.Float(x0)
+    dr.enable_grad(values)
+    dr.backward(functional(values))
+    grad = np.array(dr.grad(values))
+    assert np.abs(grad).max() > 0
+    f = lambda v: float(functional(T.Float(v))[0])
+    for t in rng.normal(size=(3, x0.size)):
+        t /= np.linalg.norm(t)
+        fd = central_difference(f, x0, t, fd_step(1.0))
+        assert abs(float(grad @ t) - fd) < 1e-6 * max(abs(fd), 1e-12), (float(grad @ t), fd)

@@ -3,11 +3,13 @@
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
+from bumpfit._base.errors import BumpfitError
 from bumpfit._fit.config import FitConfig
-from bumpfit._fit.shader_problem import ShaderProblem, area_corrected, lane_neighbours
-from bumpfit._render.shader import render, to_numpy
-from bumpfit._scene.height import HeightField
+from bumpfit._fit.shader_problem import ShaderProblem, area_corrected, lane_neighbours, pixel_footprints
+from bumpfit._render.shader import render, to_numpy, trace
+from bumpfit._scene.height import FootprintMean, HeightField
 from test_fit import tiny_problem
 
 
@@ -35,12 +37,54 @@ def test_corrected_centres_explain_area_averaged_targets_better(T):
     # the targets average each pixel's area (8 x 8 samples), as a camera's pixels do
     targets = [to_numpy(i, scene.camera) for i in render(true_scene, lights=lights, T=T, supersample=8)]
     losses = {}
-    for mode in ("centre", "corrected"):
+    for mode in ("centre", "corrected", "slopes"):
         cfg = FitConfig(schedule=((16, 32),), smoothness=0.0, pixel_area=mode)
         problem = ShaderProblem(scene, lights, targets, 0.01, cfg, T)
         losses[mode] = problem.value_and_grad((truth / 0.01).ravel(), (16, 32))[0]
     # (texels of 3-4 pixels: their bilinear slopes jump at texel edges, beyond a Taylor series)
     assert losses["corrected"] < 0.9 * losses["centre"], losses
+    # the mean slope over the footprint: second order in the jumps, which are what is left here
+    assert losses["slopes"] < 0.5 * losses["centre"], losses
+
+
+def test_a_pixels_footprint_is_the_change_of_uv_to_its_neighbours(T):
+    scene, _, _, _ = tiny_problem(T, texels=(16, 32), image=48, lights=1)
+    W, H = scene.camera.width, scene.camera.height
+    hits = trace(scene, T)
+    hit = np.array(hits.hit, bool).reshape(H, W)
+    u = np.array(hits.sp.uv.x, np.float64).reshape(H, W)
+    v = np.array(hits.sp.uv.y, np.float64).reshape(H, W)
+    # pixels well inside the disc, away from the u seam: central differences of the centres' uv
+    inner = hit & np.roll(hit, 2, 0) & np.roll(hit, -2, 0) & np.roll(hit, 2, 1) & np.roll(hit, -2, 1)
+    inner &= np.abs(u - 0.5) < 0.3
+    rows, cols = np.nonzero(inner)
+    dx, dy = pixel_footprints(scene, rows * W + cols, T)
+    across = [(c[rows, cols + 1] - c[rows, cols - 1]) / 2 for c in (u, v)]
+    down = [(c[rows + 1, cols] - c[rows - 1, cols]) / 2 for c in (u, v)]
+    # the centres' differences span two pixels, the sub-samples' half of one: they differ by the
+    # mapping's curvature, up to ~3% of the footprint's size towards the rim
+    size = max(np.abs(w).max() for w in across + down)
+    for got, want in zip((dx.x, dx.y, dy.x, dy.y), across + down):
+        assert np.allclose(np.array(got), want, rtol=0.0, atol=0.05 * size)
+    assert np.abs(np.array(dx.x)).max() > 0.5 * size and np.abs(np.array(dy.y)).max() > 0.5 * size
+
+
+def test_the_footprint_mean_of_a_linear_height_is_its_centre_value(T):
+    """A bilinear height that is linear in u and v has one slope everywhere: averaged over any
+    footprint, (d, d_u, d_v) are those at the centre."""
+    H, W = 8, 16
+    v, u = np.meshgrid((np.arange(H) + 0.5) / H, (np.arange(W) + 0.5) / W, indexing="ij")
+    field = HeightField(0.3 * u + 0.7 * v, scale=0.5, wrap_u=False, T=T)
+    uv = T.Array2(T.Float([0.4, 0.55]), T.Float([0.45, 0.6]))
+    dx = T.Array2(T.Float([0.02, 0.01]), T.Float([0.005, 0.0]))
+    dy = T.Array2(T.Float([0.0, -0.01]), T.Float([0.03, 0.02]))
+    for got, want in zip(FootprintMean(field, dx, dy).eval(uv, "bilinear"), field.eval(uv, "bilinear")):
+        assert np.allclose(np.array(got), np.array(want), rtol=1e-5, atol=1e-7)
+
+
+def test_slopes_take_one_sample_a_pixel(T):
+    with pytest.raises(BumpfitError, match="pixel-area slopes"):
+        FitConfig(pixel_area="slopes", supersample=2).validate()
 
 
 def test_the_fits_sub_sample_lanes_average_as_the_renderer_does(T):

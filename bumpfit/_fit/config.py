@@ -23,7 +23,7 @@ FIT_LOBES = LOBES + ("auto",)     # auto: the lobe whose material warm-up fits t
 LOSSES = ("l2", "l1", "huber")
 
 
-PIXEL_AREA = ("centre", "corrected")
+PIXEL_AREA = ("centre", "corrected", "slopes")
 
 
 NOISE_FROM = ("residuals", "pixel")
@@ -80,7 +80,8 @@ class FitConfig:
     scheme: str = "bilinear"
     backend: str = "shader"
     supersample: int = 1
-    pixel_area: str = "centre"            # shader: the samples as they are, or "corrected" to the pixel's area mean
+    pixel_area: str = "centre"            # shader: the samples as they are, "corrected" to the pixel's area mean
+                                          # from its neighbours, or "slopes": the height's mean over its footprint
                                           # to second order from the neighbouring pixels (ShaderProblem, README)
     spp: int = 4                          # Mitsuba backend samples per pixel
     checkpoint_every: int = 25
@@ -124,6 +125,9 @@ class FitConfig:
             raise BumpfitError("env_blur (a continuation) is implemented for the shader backend only")
         if self.pixel_area not in PIXEL_AREA:
             raise BumpfitError(f"--pixel-area must be one of {', '.join(PIXEL_AREA)}, got {self.pixel_area!r}")
+        if self.pixel_area == "slopes" and self.supersample > 1:
+            raise BumpfitError("--pixel-area slopes averages the height over a pixel for its one sample: "
+                               "leave --supersample at 1")
         if self.pixel_area != "centre" and self.backend != "shader":
             raise BumpfitError("--pixel-area corrected is implemented for the shader backend only")
         if self.reweigh_at < 0 or (self.reweigh_at and self.reweigh_at >= self.stage_iterations()[-1] - self.polish_iterations):

@@ -18,7 +18,7 @@ import numpy as np
 
 from .._render.env_lighting import lighting_of
 from .._render.shader import Hits, environment_term, render, shade, shade_normals, to_numpy, trace
-from .._scene.height import HeightField
+from .._scene.height import FootprintMean, HeightField
 from .._scene.scene import DirectionalLight, PointLight
 from .._base.backend import aligned_float, opaque3
 from .._base.errors import BumpfitError
@@ -84,6 +84,8 @@ class ViewSamples:
     neighbours: list = None     # with the pixel-area correction only: UInt per direction (left, right,
                                 # up, down), the index in ``pixels`` of each pixel's neighbour, or its
                                 # own where the neighbour is not in the loss
+    footprint: tuple = None     # pixel_area "slopes" only: (dx, dy), Array2 per lane, the change of
+                                # (u, v) per pixel across and down (FootprintMean)
 
 
 def lane_neighbours(pixels, width, height, T):
@@ -130,8 +132,22 @@ def texel_order(uv, texels):
     return np.lexsort((col, row))
 
 
+def pixel_footprints(scene, pixels, T):
+    """(dx, dy): per pixel, the change of its (u, v) per pixel across and down, from the 2 x 2
+    sub-samples' hits (half a pixel apart), u's wrap taken out."""
+    idx = T.UInt((np.asarray(pixels)[:, None] * 4 + np.arange(4)).ravel().astype(np.uint32))
+    uv = trace(scene, T, 2, lanes=idx).sp.uv
+    u = np.array(uv.x, np.float64).reshape(-1, 4)
+    v = np.array(uv.y, np.float64).reshape(-1, 4)
+    u = u[:, :1] + (u - u[:, :1] + 0.5) % 1.0 - 0.5         # the seam: u about the first sub-sample
+    # sub-samples (0, 1) on the top row, (2, 3) below; each pair is half a pixel apart
+    dx = [((c[:, 1] + c[:, 3]) - (c[:, 0] + c[:, 2])) for c in (u, v)]
+    dy = [((c[:, 2] + c[:, 3]) - (c[:, 0] + c[:, 1])) for c in (u, v)]
+    return tuple(T.Array2(T.Float(a.astype(np.float32)), T.Float(b.astype(np.float32))) for a, b in (dx, dy))
+
+
 def view_samples(scene, T, supersample=1, pixel_mask=None, min_view_cos=0.0, neighbours=False,
-                 texels=None, stride=1, offset=0) -> ViewSamples:
+                 texels=None, stride=1, offset=0, footprint=False) -> ViewSamples:
     """The loss's lanes of ``scene``'s camera: whole surface pixels, within ``pixel_mask``, and
     seen at n . v >= ``min_view_cos`` on the smooth surface at every sub-sample (grazing views
     are where bump mapping and any BRDF model are least right: a path tracer's Fresnel rim, the
@@ -177,8 +193,13 @@ def view_samples(scene, T, supersample=1, pixel_mask=None, min_view_cos=0.0, nei
     dr.make_opaque(hit, pixel_id, sub_sample)   # evaluated: a frozen loss captures them
     lanes = Hits(d=d, hit=hit, sp=sub, supersample=1, width=len(pixels) * n, height=1, samples_per_pixel=n,
                  pixel_id=pixel_id, sub_sample=sub_sample)
+    prints = None
+    if footprint and pixels.size:
+        prints = pixel_footprints(scene, pixels, T)
+        dr.make_opaque(prints)
     return ViewSamples(pixels=pixels, hits=lanes, surface_pixels=len(pixels), whole_pixels=whole_count,
-                       block=n, neighbours=lane_neighbours(pixels, camera.width, camera.height, T) if neighbours else None)
+                       block=n, neighbours=lane_neighbours(pixels, camera.width, camera.height, T) if neighbours else None,
+                       footprint=prints)
 
 
 NOISE_WINDOW = 9           # pixels: the noise estimate's window side (9 x 9: ~80 pixels x images x channels)
@@ -357,7 +378,7 @@ class ShaderProblem(Objective):
                     to_world=np.asarray(rotation, float)[:3, :3], opaque_identity=len(groups) > 1))
             samples = view_samples(vscene, T, cfg.supersample, pixel_mask, cfg.min_view_cos,
                                    neighbours=cfg.pixel_area == "corrected", texels=cfg.schedule[-1],
-                                   stride=pixel_stride, offset=pixel_offset)
+                                   stride=pixel_stride, offset=pixel_offset, footprint=cfg.pixel_area == "slopes")
             idx = samples.pixels
             tg = [T.Array3(*(aligned_float(T, targets[k].reshape(-1, 3)[idx, c]) for c in range(3)))
                   for k in images]
@@ -476,6 +497,8 @@ class ShaderProblem(Objective):
         K = len(view.lights)
         sums = [[None] * K, [None] * K] if split else [[None] * K]     # per part and light, per lane
         hs = view.samples.hits
+        if view.samples.footprint is not None and scene.height is not None:
+            scene = replace(scene, height=FootprintMean(scene.height, *view.samples.footprint))
         normal, _ = shade_normals(scene, hs, T, cfg.normal_model, cfg.scheme)
         # every lane hits the surface (the background is never here); one evaluation of each
         # term gives both parts of the split

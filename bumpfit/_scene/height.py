@@ -154,6 +154,30 @@ class HeightField:
         return s * d, s * W * ddx, s * H * ddy
 
 
+class FootprintMean:
+    """A height field seen through each lane's pixel: (d, d_u, d_v) averaged over an n x n grid
+    of points across the pixel's footprint in (u, v), ``dx`` and ``dy`` the change of (u, v)
+    per pixel across and down (Array2 per lane). A photograph's pixel averages the shading over
+    its area; where the height's slopes jump (the bilinear scheme, at every texel edge) one
+    sample at the centre errs to first order in the jump, the mean slope to second order."""
+
+    def __init__(self, field, dx, dy, n=4):
+        self.field, self.dx, self.dy, self.n = field, dx, dy, int(n)
+        self.T, self.shape, self.scale, self.wrap_u = field.T, field.shape, field.scale, field.wrap_u
+        self.values = field.values
+
+    def eval(self, uv, scheme: str = "bilinear"):
+        n = self.n
+        total = None
+        for a in range(n):
+            for b in range(n):
+                ox, oy = (b + 0.5) / n - 0.5, (a + 0.5) / n - 0.5
+                at = self.T.Array2(uv.x + ox * self.dx.x + oy * self.dy.x, uv.y + ox * self.dx.y + oy * self.dy.y)
+                part = self.field.eval(at, scheme)
+                total = part if total is None else tuple(t + p for t, p in zip(total, part))
+        return tuple(t * (1.0 / (n * n)) for t in total)
+
+
 @dataclass
 class SineBump:
     """d = a sin(2 pi k_u u + phase) * cos(pi k_v v): exact derivatives, for validation.
