@@ -80,9 +80,9 @@ class FitConfig:
     scheme: str = "bilinear"
     backend: str = "shader"
     supersample: int = 1
-    pixel_area: str = "centre"            # shader: the samples as they are, "corrected" to the pixel's area mean
-                                          # from its neighbours, or "slopes": the height's mean over its footprint
-                                          # to second order from the neighbouring pixels (ShaderProblem, README)
+    pixel_area: str = "centre"            # shader: the samples as they are; "corrected" to the pixel's area mean
+                                          # to second order from the neighbouring pixels; "slopes": the height's
+                                          # value and slopes averaged over the pixel's footprint (ShaderProblem, README)
     spp: int = 4                          # Mitsuba backend samples per pixel
     checkpoint_every: int = 25
     observe: ObservePolicy = field(default_factory=ObservePolicy)
@@ -129,7 +129,7 @@ class FitConfig:
             raise BumpfitError("--pixel-area slopes averages the height over a pixel for its one sample: "
                                "leave --supersample at 1")
         if self.pixel_area != "centre" and self.backend != "shader":
-            raise BumpfitError("--pixel-area corrected is implemented for the shader backend only")
+            raise BumpfitError(f"--pixel-area {self.pixel_area} is implemented for the shader backend only")
         if self.reweigh_at < 0 or (self.reweigh_at and self.reweigh_at >= self.stage_iterations()[-1] - self.polish_iterations):
             raise BumpfitError(f"--reweigh-at must lie in [0, the last stage's Adam iterations), got {self.reweigh_at}")
         if self.reweigh_at and (self.backend != "shader" or self.optimizer != "adam"):
