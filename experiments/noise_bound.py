@@ -20,9 +20,11 @@ error. Each error is scored as the fit scores its own: over the observed texels 
 caps apart), the mean offset removed, relative to the true height's spread; the bound as
 sqrt((tr C_oo - 1^T C_oo 1 / n) / n) / std(D0) for C = F^-1.
 
-Two data models: every image as it is ("all images": the room's shading as information, exact),
-and only what the moving light changes (each image less its view's mean, "moving light": what a
-fit at --shared-weight 0 reads; the fits' default 0.1 reads 1% of the rest).
+Three data models: every image as it is ("all images": the room's shading as information,
+exact); each image less (1 - w) x its view's mean, w the fit's shared weight (--fit's, else the
+default's); and only what the moving light changes ("moving light", w = 0). With
+--with-material the linear fit on the targets also solves for the material's unknowns (albedo,
+ks, shininess, index, room scale, falloff knots) beside the height, as bumpfit fit does.
 
 J comes from forward-mode AD of the fit's own shading (ShaderProblem.model_images): texels are
 coloured by (row mod 4, column mod 4; mod 8 with sub-samples), no pixel's stencil holds two
@@ -38,7 +40,9 @@ The material: the manifest's where it states one, else the one a fit recovered (
 metrics.json), held fixed: the bound is for a model whose material is known.
 
     .venv/bin/python experiments/noise_bound.py TARGETS [--fit FITDIR] [--noise-from TARGETS2]
-        [--supersample S] [--gauss-newton N] [--out FILE.json]
+        [--with-material] [--supersample S] [--gauss-newton N] [--out FILE.json]
+
+15-20 s a case here (one view, 8 lights, 256^2, 128 x 256 texels); 4 min at --supersample 4.
 """
 
 from __future__ import annotations
