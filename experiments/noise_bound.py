@@ -293,54 +293,52 @@ PRIOR_FACTORS = (0.1, 0.5, 2.0, 8.0)   # the fit's height prior times these (0.5
 
 
 class MaterialColumns:
-    """The material as unknowns of the linear fit too: albedo (3), ks, log shininess, log(ior -
-    1), log room scale, the falloff's log knots (as bumpfit fit recovers them), about the
-    problem's material."""
+    """The material as unknowns of the linear fit too: its albedo (3) and the unknowns bumpfit
+    fit recovers beside it (MaterialParam's: ks, log shininess, log(ior - 1), log room scale, the
+    falloff's log knots), about the problem's material."""
 
     def __init__(self, problem, T):
-        m = problem.views[0].scene.material
+        from bumpfit._fit.params import MaterialParam
+        base = problem.views[0].scene.material
         env = problem.views[0].scene.environment
-        self.problem, self.T, self.base = problem, T, m
-        self.falloff = m.falloff is not None and not isinstance(m.falloff, str)
-        knots = [float(k) for k in m.falloff[:-1]] if self.falloff else []
-        self.names = ["albedo r", "albedo g", "albedo b", "ks", "log shininess"]
-        x = [*np.broadcast_to(np.asarray(m.albedo, float), 3), float(m.ks), np.log(float(m.shininess))]
-        if m.ior is not None:
-            self.names.append("log(ior - 1)")
-            x.append(np.log(float(m.ior) - 1.0))
-        if env is not None:
-            self.names.append("log room scale")
-            x.append(np.log(float(np.asarray(env.scale).ravel()[0])))
-        self.names += [f"log falloff {k}" for k in range(len(knots))]
-        x += list(np.log(knots))
-        self.x0 = np.asarray(x, np.float64)
+        falloff = base.falloff is not None and not isinstance(base.falloff, str)
+        cfg = replace(problem.cfg, fit_albedo="none", fit_specular=True, fit_ior=base.ior is not None,
+                      fit_env_scale=env is not None, fit_falloff=falloff, lobe=base.lobe)
+        scale = float(np.asarray(env.scale).ravel()[0]) if env is not None else 1.0
+        self.problem, self.T, self.base = problem, T, base
+        self.param = MaterialParam(base, cfg, problem.cfg.schedule[-1], problem.wrap_u, T, env_scale=scale)
+        # the problem's material in the parametrisation's own coordinates (MaterialParam.material inverted)
+        m0 = np.zeros(self.param.size)
+        slots = self.param.slots
+        m0[slots["specular"]:slots["specular"] + 2] = (float(base.ks), np.log(float(base.shininess)))
+        if "ior" in slots:
+            m0[slots["ior"]] = np.log(float(base.ior) - 1.0)
+        if "env_scale" in slots:
+            m0[slots["env_scale"]] = np.log(scale)
+        if "falloff" in slots:
+            m0[slots["falloff"]:slots["falloff"] + len(base.falloff) - 1] = np.log(np.asarray(base.falloff[:-1], float))
+        self.x0 = np.concatenate([np.broadcast_to(np.asarray(base.albedo, float), 3), m0])
 
-    def material(self, m):
-        """(Material, room scale) as Dr.Jit expressions of the unknowns ``m``."""
+    def material(self, x):
+        """(Material, room scale) as Dr.Jit expressions of the unknowns ``x`` (albedo, then m)."""
         import drjit as dr
         T = self.T
-        at = {name: dr.gather(T.Float, m, k) for k, name in enumerate(self.names)}
-        falloff = self.base.falloff
-        if self.falloff:
-            falloff = [dr.exp(at[f"log falloff {k}"]) for k in range(len(self.base.falloff) - 1)] + [1.0]
-        material = replace(self.base, albedo=T.Array3(at["albedo r"], at["albedo g"], at["albedo b"]), ks=at["ks"],
-                           shininess=dr.exp(at["log shininess"]), falloff=falloff,
-                           ior=1.0 + dr.exp(at["log(ior - 1)"]) if "log(ior - 1)" in at else self.base.ior)
-        scale = dr.exp(at["log room scale"]) if "log room scale" in at else None
-        return material, scale
+        albedo = T.Array3(*(dr.gather(T.Float, x, k) for k in range(3)))
+        m = dr.gather(T.Float, x, dr.arange(T.UInt, self.param.size) + 3)
+        return replace(self.param.material(m), albedo=albedo), self.param.env_scale(m)
 
     def jacobian(self, values, shape):
         """Per view, the images' derivatives in each unknown (K x pixels x 3 x unknowns)."""
         import drjit as dr
         T = self.T
         cols = []
-        for q in range(len(self.names)):
-            m = T.Float(self.x0)
-            dr.enable_grad(m)
-            seed = np.zeros(len(self.names))
+        for q in range(len(self.x0)):
+            x = T.Float(self.x0)
+            dr.enable_grad(x)
+            seed = np.zeros(len(self.x0))
             seed[q] = 1.0
-            dr.set_grad(m, T.Float(seed))
-            material, scale = self.material(m)
+            dr.set_grad(x, T.Float(seed))
+            material, scale = self.material(x)
             cols.append(forward_derivatives(self.problem.model_images(T.Float(values), shape, material, scale)))
         return [None if cols[0][v] is None else np.stack([c[v] for c in cols], -1) for v in range(len(cols[0]))]
 
