@@ -174,34 +174,30 @@ def jacobian(problem, values, shape, T):
     return [None if pv is None else (np.stack(pv[0], -1), np.stack(pv[1], -1)) for pv in per_view]
 
 
-def noise_covariance(problem, values, shape, twin=None):
-    """Per view, each lane's noise covariance (lanes x 3 x 3), window-averaged: the spread of the
-    residuals at the true height between the view's images about their mean, or with ``twin``
-    (a problem on a second render of the same targets, another seed) half the square of the
-    two renders' difference, pooled over the images."""
-    import drjit as dr
+def noise_covariance(problem, residuals, twin=None):
+    """Per view, each lane's noise covariance (lanes x 3 x 3), window-averaged: the spread of
+    ``residuals`` (per view, the targets less the model at the true height, K x lanes x 3)
+    between the view's images about their mean, or with ``twin`` (a problem on a second render
+    of the same targets, another seed) half the square of the two renders' difference, pooled
+    over the images."""
     from bumpfit._fit.shader_problem import _stacked, _window_mean
-    x = problem.T.Float(values)
     out = []
-    with dr.suspend_grad():
-        images_per_view = problem.model_images(x, shape)
-        for v, (view, images) in enumerate(zip(problem.views, images_per_view)):
-            if images is None or len(images) < 2:
-                out.append(None)
-                continue
-            K = len(images)
-            if twin is None:
-                r = _stacked(images) - _stacked(view.targets)
-                r = r - r.mean(0)
-                cov = np.einsum("kla,klb->lab", r, r) / (K - 1)
-            else:
-                r = _stacked(view.targets) - _stacked(twin.views[v].targets)
-                cov = np.einsum("kla,klb->lab", r, r) / (2 * K)
-            cov = np.stack([np.stack([_window_mean(cov[:, a, b], view.samples.pixels, view.scene.camera)
-                                      for b in range(3)], -1) for a in range(3)], -2)
-            # floor: a pixel whose images agree exactly must not count as noise-free
-            floor = 1e-6 * float(np.mean(np.trace(cov, axis1=1, axis2=2)) / 3)
-            out.append(cov + floor * np.eye(3))
+    for v, (view, r) in enumerate(zip(problem.views, residuals)):
+        K = len(view.images)
+        if r is None or K < 2:
+            out.append(None)
+            continue
+        if twin is None:
+            r = r - r.mean(0)
+            cov = np.einsum("kla,klb->lab", r, r) / (K - 1)
+        else:
+            r = _stacked(view.targets) - _stacked(twin.views[v].targets)
+            cov = np.einsum("kla,klb->lab", r, r) / (2 * K)
+        cov = np.stack([np.stack([_window_mean(cov[:, a, b], view.samples.pixels, view.scene.camera)
+                                  for b in range(3)], -1) for a in range(3)], -2)
+        # floor: a pixel whose images agree exactly must not count as noise-free
+        floor = 1e-6 * float(np.mean(np.trace(cov, axis1=1, axis2=2)) / 3)
+        out.append(cov + floor * np.eye(3))
     return out
 
 
@@ -453,7 +449,11 @@ def main(argv=None):
             check.append(float(np.linalg.norm(got - w) / max(np.linalg.norm(w), 1e-300)))
     print(f"J against a directional derivative: relative error {max(check):.2e}", flush=True)
 
-    covs = noise_covariance(problem, values, shape, twin=twin)
+    # the targets less the model at the true height: the noise's estimate without a second
+    # render, and the linear fit's residuals on the targets
+    with_model = [None if v.samples.surface_pixels == 0 or im is None else _stacked(v.targets) - _stacked(im)
+                  for v, im in zip(problem.views, problem.model_images(T.Float(values), shape))]
+    covs = noise_covariance(problem, with_model, twin=twin)
     F_all, F_mean = fisher(jac, covs, values.size)
     Du, Dv = difference_operators(shape, wrap_u)
     eye = sparse.identity(values.size, format="csr")
@@ -461,8 +461,6 @@ def main(argv=None):
     du, dv = Du @ values, Dv @ values
     unit_prior = eye / float(np.mean(values[obs] ** 2)) + lap / float(np.mean((du ** 2 + dv ** 2)[obs]) / 2)
 
-    with_model = [None if v.samples.surface_pixels == 0 or im is None else _stacked(v.targets) - _stacked(im)
-                  for v, im in zip(problem.views, problem.model_images(T.Float(values), shape))]
     if twin is not None:
         noise_name = "the renders' own noise"
         noise_only = [None if w is None else (_stacked(v.targets) - _stacked(u.targets)) / np.sqrt(2.0)
