@@ -163,8 +163,6 @@ class FootprintMean:
 
     def __init__(self, field, dx, dy, n=4):
         self.field, self.dx, self.dy, self.n = field, dx, dy, int(n)
-        self.T, self.shape, self.scale, self.wrap_u = field.T, field.shape, field.scale, field.wrap_u
-        self.values = field.values
 
     def eval(self, uv, scheme: str = "bilinear"):
         n = self.n
@@ -172,7 +170,7 @@ class FootprintMean:
         for a in range(n):
             for b in range(n):
                 ox, oy = (b + 0.5) / n - 0.5, (a + 0.5) / n - 0.5
-                at = self.T.Array2(uv.x + ox * self.dx.x + oy * self.dy.x, uv.y + ox * self.dx.y + oy * self.dy.y)
+                at = self.field.T.Array2(uv.x + ox * self.dx.x + oy * self.dy.x, uv.y + ox * self.dx.y + oy * self.dy.y)
                 part = self.field.eval(at, scheme)
                 total = part if total is None else tuple(t + p for t, p in zip(total, part))
         return tuple(t * (1.0 / (n * n)) for t in total)
