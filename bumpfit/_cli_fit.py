@@ -113,8 +113,9 @@ def add_fit_options(p, positive_int, finite_float, iterations):
     p.add_argument("--pixel-area", choices=PIXEL_AREA, default=d.pixel_area,
                    help="shader: corrected = each pixel's area mean to second order from its neighbours "
                         "(about 1.5x an iteration; README: against --supersample); slopes = the height's value "
-                        "and slopes averaged over each pixel's footprint, shaded once (where a bilinear height's "
-                        f"slopes jump at texel edges) (default {d.pixel_area})")
+                        "and slopes averaged over each pixel's footprint (4 x 4 points), shaded once, or at each of "
+                        "--supersample's sub-samples over its share (where a bilinear height's slopes jump at "
+                        f"texel edges) (default {d.pixel_area})")
     p.add_argument("--env-glossy", choices=("prefiltered", "sampled", "quadrature"), default=d.env.glossy,
                    help=f"how the shader integrates the environment's glossy reflection (default {d.env.glossy}; README)")
     p.add_argument("--env-glossy-kernel", choices=("phong", "ggx"), default=d.env.glossy_kernel,

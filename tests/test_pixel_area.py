@@ -3,11 +3,10 @@
 from dataclasses import replace
 
 import numpy as np
-import pytest
 
-from bumpfit._base.errors import BumpfitError
 from bumpfit._fit.config import FitConfig
-from bumpfit._fit.shader_problem import ShaderProblem, area_corrected, lane_neighbours, pixel_footprints
+from bumpfit._fit.shader_problem import (FOOTPRINT_GRID, ShaderProblem, area_corrected, footprint_grid,
+                                        lane_neighbours, pixel_footprints)
 from bumpfit._render.shader import render, to_numpy, trace
 from bumpfit._scene.height import FootprintMean, HeightField
 from test_fit import tiny_problem
@@ -37,14 +36,18 @@ def test_corrected_centres_explain_area_averaged_targets_better(T):
     # the targets average each pixel's area (8 x 8 samples), as a camera's pixels do
     targets = [to_numpy(i, scene.camera) for i in render(true_scene, lights=lights, T=T, supersample=8)]
     losses = {}
-    for mode in ("centre", "corrected", "slopes"):
-        cfg = FitConfig(schedule=((16, 32),), smoothness=0.0, pixel_area=mode)
+    for mode, s in (("centre", 1), ("corrected", 1), ("slopes", 1), ("slopes", 2), ("centre", 2)):
+        cfg = FitConfig(schedule=((16, 32),), smoothness=0.0, pixel_area=mode, supersample=s)
         problem = ShaderProblem(scene, lights, targets, 0.01, cfg, T)
-        losses[mode] = problem.value_and_grad((truth / 0.01).ravel(), (16, 32))[0]
+        losses[mode if s == 1 else f"{mode} {s}"] = problem.value_and_grad((truth / 0.01).ravel(), (16, 32))[0]
     # (texels of 3-4 pixels: their bilinear slopes jump at texel edges, beyond a Taylor series)
     assert losses["corrected"] < 0.9 * losses["centre"], losses
     # the mean slope over the footprint: second order in the jumps, which are what is left here
     assert losses["slopes"] < 0.5 * losses["centre"], losses
+    # shaded at 2 x 2 sub-samples, each over its quarter: the shading's own curvature across the
+    # pixel is sampled too, and the slopes' mean beats the sub-samples' centres
+    assert losses["slopes 2"] < 0.5 * losses["slopes"], losses
+    assert losses["slopes 2"] < 0.75 * losses["centre 2"], losses
 
 
 def test_a_pixels_footprint_is_the_change_of_uv_to_its_neighbours(T):
@@ -82,9 +85,19 @@ def test_the_footprint_mean_of_a_linear_height_is_its_centre_value(T):
         assert np.allclose(np.array(got), np.array(want), rtol=1e-5, atol=1e-7)
 
 
-def test_slopes_take_one_sample_a_pixel(T):
-    with pytest.raises(BumpfitError, match="pixel-area slopes"):
-        FitConfig(pixel_area="slopes", supersample=2).validate()
+def test_sub_samples_share_their_pixels_footprint(T):
+    """With s x s sub-samples a pixel, each lane's footprint is its pixel's over s, and the grid
+    of points the pixel reads in all stays FOOTPRINT_GRID a side."""
+    scene, _, _, _ = tiny_problem(T, texels=(16, 32), image=32, lights=1)
+    pixels = np.flatnonzero(np.array(trace(scene, T).hit, bool))[::7]
+    whole = pixel_footprints(scene, pixels, T)
+    for s in (2, 3):
+        shared = pixel_footprints(scene, pixels, T, supersample=s)
+        for got, want in zip((shared[0].x, shared[0].y, shared[1].x, shared[1].y),
+                             (whole[0].x, whole[0].y, whole[1].x, whole[1].y)):
+            assert np.allclose(np.array(got).reshape(-1, s * s), np.array(want)[:, None] / s, rtol=1e-6, atol=1e-9)
+    assert [footprint_grid(s) for s in (1, 2, 3, 4, 8)] == [FOOTPRINT_GRID, 2, 2, 1, 1]
+    FitConfig(pixel_area="slopes", supersample=2).validate()     # no longer refused
 
 
 def test_the_fits_sub_sample_lanes_average_as_the_renderer_does(T):

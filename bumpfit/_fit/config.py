@@ -82,7 +82,8 @@ class FitConfig:
     supersample: int = 1
     pixel_area: str = "centre"            # shader: the samples as they are; "corrected" to the pixel's area mean
                                           # to second order from the neighbouring pixels; "slopes": the height's
-                                          # value and slopes averaged over the pixel's footprint (ShaderProblem, README)
+                                          # value and slopes averaged over the pixel's footprint (over each sub-sample's
+                                          # share of it with supersample > 1; ShaderProblem, README)
     spp: int = 4                          # Mitsuba backend samples per pixel
     checkpoint_every: int = 25
     observe: ObservePolicy = field(default_factory=ObservePolicy)
@@ -125,9 +126,6 @@ class FitConfig:
             raise BumpfitError("env_blur (a continuation) is implemented for the shader backend only")
         if self.pixel_area not in PIXEL_AREA:
             raise BumpfitError(f"--pixel-area must be one of {', '.join(PIXEL_AREA)}, got {self.pixel_area!r}")
-        if self.pixel_area == "slopes" and self.supersample > 1:
-            raise BumpfitError("--pixel-area slopes averages the height over a pixel for its one sample: "
-                               "leave --supersample at 1")
         if self.pixel_area != "centre" and self.backend != "shader":
             raise BumpfitError(f"--pixel-area {self.pixel_area} is implemented for the shader backend only")
         if self.reweigh_at < 0 or (self.reweigh_at and self.reweigh_at >= self.stage_iterations()[-1] - self.polish_iterations):

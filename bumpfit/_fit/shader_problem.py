@@ -11,6 +11,7 @@ their light positions reuse one compiled kernel.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, fields, is_dataclass, replace
 
 import drjit as dr
@@ -132,9 +133,10 @@ def texel_order(uv, texels):
     return np.lexsort((col, row))
 
 
-def pixel_footprints(scene, pixels, T):
+def pixel_footprints(scene, pixels, T, supersample=1):
     """(dx, dy): per pixel, the change of its (u, v) per pixel across and down, from the 2 x 2
-    sub-samples' hits (half a pixel apart), u's wrap taken out."""
+    sub-samples' hits (half a pixel apart), u's wrap taken out. With ``supersample`` s > 1: per
+    sub-sample lane (s x s a pixel, side by side), each the 1 / s of its pixel's."""
     idx = T.UInt((np.asarray(pixels)[:, None] * 4 + np.arange(4)).ravel().astype(np.uint32))
     uv = trace(scene, T, 2, lanes=idx).sp.uv
     u = np.array(uv.x, np.float64).reshape(-1, 4)
@@ -143,7 +145,22 @@ def pixel_footprints(scene, pixels, T):
     # sub-samples (0, 1) on the top row, (2, 3) below; each pair is half a pixel apart
     dx = [((c[:, 1] + c[:, 3]) - (c[:, 0] + c[:, 2])) for c in (u, v)]
     dy = [((c[:, 2] + c[:, 3]) - (c[:, 0] + c[:, 1])) for c in (u, v)]
-    return tuple(T.Array2(T.Float(a.astype(np.float32)), T.Float(b.astype(np.float32))) for a, b in (dx, dy))
+    per_lane = [[np.repeat(c / supersample, supersample ** 2) for c in w] for w in (dx, dy)]
+    return tuple(T.Array2(T.Float(a.astype(np.float32)), T.Float(b.astype(np.float32))) for a, b in per_lane)
+
+
+FOOTPRINT_GRID = 4   # pixel_area "slopes": the points a pixel's footprint mean reads, per side
+
+
+def hits_per_side(block):
+    """Sub-samples per side of a pixel of ``block`` (a square number of) sub-samples."""
+    return int(round(math.sqrt(block)))
+
+
+def footprint_grid(supersample):
+    """Points per side of a sub-sample's footprint mean: FOOTPRINT_GRID per side of the pixel
+    in all, shaded at each of its supersample x supersample sub-samples (at least one)."""
+    return max(1, -(-FOOTPRINT_GRID // supersample))
 
 
 def view_samples(scene, T, supersample=1, pixel_mask=None, min_view_cos=0.0, neighbours=False,
@@ -195,7 +212,7 @@ def view_samples(scene, T, supersample=1, pixel_mask=None, min_view_cos=0.0, nei
                  pixel_id=pixel_id, sub_sample=sub_sample)
     prints = None
     if footprint and pixels.size:
-        prints = pixel_footprints(scene, pixels, T)
+        prints = pixel_footprints(scene, pixels, T, hits_per_side(n))
         dr.make_opaque(prints)
     return ViewSamples(pixels=pixels, hits=lanes, surface_pixels=len(pixels), whole_pixels=whole_count,
                        block=n, neighbours=lane_neighbours(pixels, camera.width, camera.height, T) if neighbours else None,
@@ -498,7 +515,8 @@ class ShaderProblem(Objective):
         sums = [[None] * K, [None] * K] if split else [[None] * K]     # per part and light, per lane
         hs = view.samples.hits
         if view.samples.footprint is not None and scene.height is not None:
-            scene = replace(scene, height=FootprintMean(scene.height, *view.samples.footprint))
+            scene = replace(scene, height=FootprintMean(scene.height, *view.samples.footprint,
+                                                        n=footprint_grid(hits_per_side(view.samples.block))))
         normal, _ = shade_normals(scene, hs, T, cfg.normal_model, cfg.scheme)
         # every lane hits the surface (the background is never here); one evaluation of each
         # term gives both parts of the split
