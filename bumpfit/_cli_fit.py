@@ -20,7 +20,7 @@ HEIGHT_PRIOR = 0.5              # under an environment: the height prior at half
 
 
 def add_fit_options(p, positive_int, finite_float, iterations):
-    from ._fit.config import FIT_LOBES, NOISE_FROM, PIXEL_AREA, FitConfig
+    from ._fit.config import FIT_LOBES, NOISE_FROM, PIXEL_AREA, POLISH_MATERIAL, FitConfig
     d = FitConfig()
     p.add_argument("--optimizer", choices=("adam", "lbfgs", "ncg"), default=d.optimizer,
                    help=f"adam: Dr.Jit's Adam; lbfgs / ncg: optimistix through the JAX bridge (default {d.optimizer})")
@@ -87,8 +87,12 @@ def add_fit_options(p, positive_int, finite_float, iterations):
                    help="recover the diffuse term's falloff towards grazing angles, t(n.l) t(n.v) on 9 knots "
                         "(default for targets that do not state their material)")
     p.add_argument("--polish", type=int, default=None, metavar="N",
-                   help="Adam: the last N iterations as L-BFGS on the height, the material held (default: 60%% "
+                   help="Adam: the last N iterations as L-BFGS on the height (the material: --polish-material) (default: 60%% "
                         "of the iterations for targets that do not state their material, else 0)")
+    p.add_argument("--polish-material", choices=POLISH_MATERIAL, default=None,
+                   help="the --polish's material unknowns: held where Adam left them, joint (minimised with "
+                        "the height), or auto: joint where --extend-at-snr doubled the fit (default: auto for "
+                        "targets that do not state their material, else held; README)")
     p.add_argument("--levels", type=positive_int, default=d.levels,
                    help=f"pyramid levels of the height parametrisation; 1 = plain texels (default {d.levels})")
     p.add_argument("--spp", type=positive_int, default=d.spp, help="Mitsuba backend samples per pixel")
@@ -176,6 +180,7 @@ def config_from_args(args, height_shape, normal_model, scheme, material_known=Tr
                      fit_env_scale=args.fit_env_scale or (unknown and environment),
                      fit_falloff=args.fit_falloff or unknown, noise_weight=args.noise_weight, reweigh_at=args.reweigh_at or 0, noise_from=args.noise_from,
                      env_blur=parse_blur(args.env_blur),
+                     polish_material=args.polish_material or ("auto" if unknown else FitConfig.polish_material),
                      polish_iterations=(args.polish if args.polish is not None else
                                         (3 * args.iterations // 5 if unknown and args.optimizer == "adam" else 0)),
                      env=replace(FitConfig().env, glossy=args.env_glossy, glossy_samples=args.env_samples,

@@ -61,6 +61,22 @@ def test_fit_polish_runs_lbfgs_after_adam(targets, tmp_path):
                  "--polish", "10"]) == 2
 
 
+def test_fit_polish_material_moves_the_lobe_with_the_height(targets, tmp_path):
+    """--polish-material: the L-BFGS polish moves the specular lobe too; without it the lobe
+    stays where Adam left it, so the two fits, alike up to the polish, part there."""
+    runs = {}
+    for name, extra in (("held", []), ("joint", ["--polish-material", "joint"])):
+        out = tmp_path / name
+        assert main(["fit", "--targets", str(targets), "--out", str(out), "--iterations", "30", "--polish", "12",
+                     "--schedule", "32x64", "--fit-specular", "--no-progress", *extra]) == 0
+        runs[name] = json.loads((out / "metrics.json").read_text())
+    assert all(np.isfinite(m["final_loss"]) for m in runs.values())
+    assert runs["joint"]["fitted_ks"] != runs["held"]["fitted_ks"]
+    assert runs["joint"]["polish"] == {"iterations": 12, "material": "joint"}
+    assert runs["held"]["polish"] == {"iterations": 12, "material": "held"}     # stated material: held
+    assert runs["joint"]["final_loss"] <= 1.05 * runs["held"]["final_loss"]
+
+
 def test_fit_scene_override(targets, tmp_path):
     out = tmp_path / "fit"
     assert main(["fit", "--targets", str(targets), "--out", str(out), "--iterations", "5",

@@ -297,6 +297,32 @@ def test_adam_takes_the_early_gradients_before_their_iteration_and_the_whole_aft
     assert np.all(np.abs(out["m"] - goal["m"]) < np.abs(goal["m"]))      # it moved towards the goal
 
 
+def test_the_polish_holds_the_material_or_moves_it_with_the_height(T):
+    """_run_optimistix(fixed=...) leaves the material where it is; (joint=...) minimises it with
+    the height as one vector, and hands each part back under its name."""
+    from bumpfit._fit.driver import _run_optimistix
+    goal = {"x": np.linspace(-1.0, 1.0, 12), "m": np.array([0.3, -0.2, 0.5])}
+    stiff = {"x": 1.0, "m": 40.0}          # the material's curvature unlike the height's, as in a fit
+    seen = []
+
+    def grads(v):
+        seen.append(sorted(v))
+        d = {k: np.array(v[k], np.float64) - goal[k] for k in v}
+        loss = sum(stiff[k] * float(np.sum(d[k] ** 2)) for k in d if k in goal)
+        return T.Float([loss]), {k: T.Float(2.0 * stiff[k] * d[k]) for k in d}
+
+    class Identity:
+        compose = staticmethod(lambda x: x)
+    cfg = FitConfig(optimizer="lbfgs")
+    start_m = np.zeros(3)
+    x_held = _run_optimistix(grads, Identity, cfg, np.zeros(12), 40, lambda *row: None, T, fixed={"m": start_m})
+    assert np.allclose(x_held, goal["x"], atol=1e-3)
+    x, moved = _run_optimistix(grads, Identity, cfg, np.zeros(12), 40, lambda *row: None, T, joint={"m": start_m})
+    assert set(moved) == {"m"} and moved["m"].shape == (3,)
+    assert np.allclose(x, goal["x"], atol=1e-3) and np.allclose(moved["m"], goal["m"], atol=1e-3)
+    assert all(keys == ["m", "x"] for keys in seen)      # every evaluation read both
+
+
 def test_the_subsets_read_in_turn_the_warm_up_first_then_each_offset_until_the_reweighing(monkeypatch):
     """Which pixels each Adam iteration reads (_subset_gradients): the warm-up subset 0, then
     with cfg.subset_until the offsets 0..k-1 in turn, then every pixel; both stop at the
@@ -660,6 +686,21 @@ def test_extend_at_snr_doubles_the_rest_of_a_well_lit_fit_only(T, tmp_path):
     # two uninterrupted runs differ by ~1e-7 here (the backward pass's per-thread sums are added
     # in the order the threads finish); weights estimated again at the resume moved it by 6e-6
     assert np.allclose(resumed.height, quiet.height, atol=1e-6, rtol=0)
+
+
+def test_auto_polish_moves_the_material_where_the_fit_was_extended_only(T):
+    """cfg.polish_material "auto": the polish minimises the material with the height where the
+    moving light's signal-to-noise doubled the fit, and holds it where it did not."""
+    scene, lights, clean, truth = tiny_problem(T, texels=(8, 16), image=32, lights=4, ks=0.3)
+    cfg = FitConfig(schedule=((8, 16),), iterations=30, reweigh_at=12, extend_at_snr=8.0, fit_specular=True, material_warmup=4,
+                    polish_iterations=10, polish_material="auto")
+    rng = np.random.default_rng(4)
+    for s, extended in ((0.0005, True), (0.05, False)):
+        targets = [t + s * rng.standard_normal(t.shape) for t in clean]
+        m = fit(scene, lights, targets, 0.01, cfg, truth=truth, T=T, progress=False).metrics
+        assert m["budget"]["extended"] == extended, m["budget"]
+        assert m["polish"] == {"iterations": 20 if extended else 10, "material": "joint" if extended else "held"}
+        assert np.isfinite(m["final_loss"])
 
 
 def test_height_prior_pins_what_the_noise_leaves_and_survives_a_resume(T, tmp_path):

@@ -24,6 +24,7 @@ LOSSES = ("l2", "l1", "huber")
 
 
 PIXEL_AREA = ("centre", "corrected", "slopes")
+POLISH_MATERIAL = ("held", "joint", "auto")
 
 
 NOISE_FROM = ("residuals", "pixel")
@@ -49,7 +50,10 @@ class FitConfig:
     subset_until: int = 0                 # > 0: each stage's Adam iterations before this one (after the warm-up) cycle
                                           # through subset_stride disjoint subsets of the pixels, each at about
                                           # 1/subset_stride of an iteration's cost (minibatches; README: the demo)
-    polish_iterations: int = 0            # adam: the last stage's final iterations as L-BFGS on the height alone
+    polish_iterations: int = 0            # adam: the last stage's final iterations as L-BFGS on the height
+    polish_material: str = "held"         # the polish's material unknowns: held where Adam left them, "joint":
+                                          # minimised with the height, "auto": joint where extend_at_snr doubled
+                                          # the fit (a well-lit one; the noisier lose by it: README)
     env_blur: tuple = ()                  # per stage, the environment's blur in degrees (0: sharp): a continuation
     levels: int = 5                       # pyramid levels of the height parametrisation (1: plain texels)
     smoothness: float = 1e-6
@@ -124,6 +128,8 @@ class FitConfig:
             raise BumpfitError("env_blur needs one blur (degrees, >= 0) per stage of the schedule")
         if self.env_blur and self.backend != "shader":
             raise BumpfitError("env_blur (a continuation) is implemented for the shader backend only")
+        if self.polish_material not in POLISH_MATERIAL:
+            raise BumpfitError(f"--polish-material must be one of {', '.join(POLISH_MATERIAL)}, got {self.polish_material!r}")
         if self.pixel_area not in PIXEL_AREA:
             raise BumpfitError(f"--pixel-area must be one of {', '.join(PIXEL_AREA)}, got {self.pixel_area!r}")
         if self.pixel_area != "centre" and self.backend != "shader":

@@ -105,6 +105,7 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
     wrap_u = scene.surface.wrap_u
     stage_iters = cfg.stage_iterations()
     reweighed = {}          # cfg.reweigh_at: the noise weights' spread, for the metrics
+    polished = {}           # the polish's length and whether it moved the material, for the metrics
     state = {"stage": 0, "it": 0, "values": None, "adam": None, "height": None, "log": [], "elapsed": 0.0}
     if resume:
         state = load_checkpoint(checkpoint, cfg)
@@ -267,10 +268,18 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                 if polish:
                     # the height's low frequencies converge slowly under Adam (its steps do not
                     # shrink with the curvature): quasi-Newton steps on the height, material held
-                    fixed = {k: v for k, v in variables.items() if k != "x"}
-                    x = _run_optimistix(grads, param, replace(cfg, optimizer="lbfgs"), variables["x"], polish,
-                                        lambda it, *a: record(adam_iters + it, *a), T, fixed=fixed)
-                    variables = dict(variables, x=x)
+                    others = {k: v for k, v in variables.items() if k != "x"}
+                    polish_cfg, log_it = replace(cfg, optimizer="lbfgs"), lambda it, *a: record(adam_iters + it, *a)
+                    joint = cfg.polish_material == "joint" or (cfg.polish_material == "auto" and budget.get("extended"))
+                    polished.update(iterations=polish, material="joint" if joint and others else "held")
+                    if joint and others:
+                        # the material with the height: held, the height must absorb what the
+                        # material's last error leaves (README: the sunsky's joint polish)
+                        x, moved = _run_optimistix(grads, param, polish_cfg, variables["x"], polish, log_it, T, joint=others)
+                        variables = dict(variables, x=x, **moved)
+                    else:
+                        x = _run_optimistix(grads, param, polish_cfg, variables["x"], polish, log_it, T, fixed=others)
+                        variables = dict(variables, x=x)
             else:
                 variables = {"x": _run_optimistix(grads, param, cfg, variables["x"], stage_iters[s], record, T)}
             coeffs = variables["x"]
@@ -315,6 +324,8 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                              "extended": bool(budget.get("extended")), "planned_iterations": cfg.iterations}
     if lobe_choice:
         metrics["lobe_choice"] = lobe_choice
+    if polished:
+        metrics["polish"] = polished
     if cfg.fit_albedo == "constant":
         metrics["fitted_albedo"] = material_values["albedo"].tolist()
     if truth is not None:
@@ -467,22 +478,30 @@ def _run_adam(grads, param, cfg, variables, start_it, n_iters, adam, record, sav
     return snapshot()
 
 
-def _run_optimistix(grads, param, cfg, coeffs, n_iters, record, T, fixed=None):
+def _run_optimistix(grads, param, cfg, coeffs, n_iters, record, T, fixed=None, joint=None):
     """An optimistix minimiser over the height coefficients; ``fixed``: other named variables
-    (the material) held at their values."""
+    (the material) held at their values; ``joint``: other named variables minimised with the
+    height, as one vector after it. Returns the height's coefficients, or with ``joint`` the
+    pair (coefficients, {name: values})."""
     from .jax_bridge import minimise
     evals = {"n": 0}
     held = {k: aligned_float(T, v) for k, v in (fixed or {}).items()}
     dr.make_opaque(held)
+    names = list(joint or {})
+    sizes = [np.asarray(coeffs).size] + [np.asarray(joint[k]).size for k in names]
+    cuts = np.cumsum(sizes)[:-1]
 
-    def value_and_grad(x):
-        x = aligned_float(T, x)
-        dr.make_opaque(x)
-        loss, g = grads({"x": x, **held})
+    def value_and_grad(vector):
+        x, *rest = (aligned_float(T, part) for part in np.split(np.asarray(vector, np.float64), cuts))
+        moving = dict(zip(names, rest))
+        dr.make_opaque(x, moving)
+        loss, g = grads({"x": x, **held, **moving})
         value = float(loss[0])
         if evals["n"] < n_iters:          # an iteration = one loss-and-gradient evaluation
             record(evals["n"], value, lambda: np.array(param.compose(x), dtype=np.float64))
         evals["n"] += 1
-        return value, np.array(g["x"], dtype=np.float64)
-    x, _ = minimise(value_and_grad, coeffs, cfg.optimizer, max_steps=n_iters)
-    return x
+        return value, np.concatenate([np.array(g[k], dtype=np.float64) for k in ["x", *names]])
+    start = np.concatenate([np.asarray(coeffs, np.float64).ravel()] + [np.asarray(joint[k], np.float64).ravel() for k in names])
+    vector, _ = minimise(value_and_grad, start, cfg.optimizer, max_steps=n_iters)
+    x, *rest = np.split(np.asarray(vector), cuts)
+    return (x, dict(zip(names, rest))) if joint is not None else x
