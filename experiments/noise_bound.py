@@ -23,8 +23,10 @@ sqrt((tr C_oo - 1^T C_oo 1 / n) / n) / std(D0) for C = F^-1.
 Three data models: every image as it is ("all images": the room's shading as information,
 exact); each image less (1 - w) x its view's mean, w the fit's shared weight (--fit's, else the
 default's); and only what the moving light changes ("moving light", w = 0). With
---with-material the linear fit on the targets also solves for the material's unknowns (albedo,
-ks, shininess, index, room scale, falloff knots) beside the height, as bumpfit fit does.
+--with-material the linear fits (on the noise and on the targets) also solve for the material's
+unknowns (albedo, ks, shininess, index, room scale, falloff knots) beside the height, as bumpfit
+fit does, and the bound is given with them unknown too: the height block of the joint
+information matrix's inverse (what an unknown material costs the height, on top of the noise).
 
 J comes from forward-mode AD of the fit's own shading (ShaderProblem.model_images): texels are
 coloured by (row mod 4, column mod 4; mod 8 with sub-samples), no pixel's stencil holds two
@@ -259,10 +261,12 @@ def difference_operators(shape, wrap_u):
     return eye - shift(left), eye - shift(up)
 
 
-def scored_error(A, observed, spread):
+def scored_error(A, observed, spread, material=None):
     """sqrt((tr C_oo - 1^T C_oo 1 / n) / n) / spread for C = A^-1: the observed texels' block
     from the Schur complement of the unobserved ones (sparse solves for the observed texels
-    they touch)."""
+    they touch). ``material``: (B, M), the material's blocks of the joint information matrix
+    [[A, B], [B^T, M]]; C is then its height block, A^-1 + U K U^T with U = A^-1 B and
+    K = (M - B^T U)^-1 (the bound with the material unknown too)."""
     from scipy import linalg
     from scipy.sparse.linalg import splu
     o = np.flatnonzero(observed.ravel())
@@ -280,6 +284,11 @@ def scored_error(A, observed, spread):
         S[np.ix_(touched, touched)] -= B.T @ X
     c, low = linalg.cho_factor(S, lower=True)
     C = linalg.cho_solve((c, low), np.eye(len(o)))
+    if material is not None:
+        B, M = material
+        U = splu(A.tocsc()).solve(B)
+        K = np.linalg.inv(M - B.T @ U + 1e-12 * np.trace(M) * np.eye(len(M)))
+        C = C + U[o] @ K @ U[o].T
     n = len(o)
     mse = (np.trace(C) - C.sum() / n) / n
     return float(np.sqrt(max(mse, 0.0)) / spread)
@@ -339,17 +348,14 @@ class MaterialColumns:
         return [None if cols[0][v] is None else np.stack([c[v] for c in cols], -1) for v in range(len(cols[0]))]
 
 
-def joint_solve(A, b_d, jac, covs, material_jac, residuals, shared_off):
-    """The linear fit with the material's unknowns beside the height's: A = F + P over the
-    texels, b_d its right-hand side; the material's block from its columns (no prior on it).
-    Returns the height's step (the material's is eliminated by its Schur complement)."""
-    from scipy.sparse.linalg import splu
-    n = A.shape[0]
+def material_blocks(jac, covs, material_jac, residuals, shared_off, n):
+    """The material's blocks of the joint normal equations (no prior on it): B = F_hm (texels x
+    unknowns), M = F_mm, and b_m = J_m^T Sigma^-1 r (zeros without ``residuals``)."""
     Q = material_jac[next(v for v, j in enumerate(material_jac) if j is not None)].shape[-1]
     B = np.zeros((n, Q))
     M = np.zeros((Q, Q))
     b_m = np.zeros(Q)
-    for v, (Jm, cov, r) in enumerate(zip(material_jac, covs, residuals)):
+    for v, (Jm, cov) in enumerate(zip(material_jac, covs)):
         if Jm is None or cov is None:
             continue
         # one side less shared_off x the mean: the same quadratic form as both sides less
@@ -357,16 +363,27 @@ def joint_solve(A, b_d, jac, covs, material_jac, residuals, shared_off):
         inv = np.linalg.inv(cov)
         WJm = np.einsum("lab,klbq->klaq", inv, Jm)
         M += np.einsum("klaq,klap->qp", Jm, WJm - shared_off * WJm.mean(0, keepdims=True))
-        b_m += np.einsum("klaq,kla->q", WJm, r - shared_off * r.mean(0))
+        if residuals is not None:
+            r = residuals[v]
+            b_m += np.einsum("klaq,kla->q", WJm, r - shared_off * r.mean(0))
         Jm = Jm - shared_off * Jm.mean(0, keepdims=True)
         for q in range(Q):
             one = [None] * len(material_jac)
             one[v] = Jm[..., q]
             B[:, q] += residual_gradient(jac, covs, one, 0.0, n)
+    return B, M, b_m
+
+
+def joint_solve(A, b_d, jac, covs, material_jac, residuals, shared_off):
+    """The linear fit with the material's unknowns beside the height's: A = F + P over the
+    texels, b_d its right-hand side; the material's block from its columns (no prior on it).
+    Returns the height's step (the material's is eliminated by its Schur complement)."""
+    from scipy.sparse.linalg import splu
+    B, M, b_m = material_blocks(jac, covs, material_jac, residuals, shared_off, A.shape[0])
     lu = splu(A.tocsc())
     X = lu.solve(B)
     y = lu.solve(b_d)
-    dm = np.linalg.solve(M - B.T @ X + 1e-12 * np.trace(M) * np.eye(Q), b_m - B.T @ y)
+    dm = np.linalg.solve(M - B.T @ X + 1e-12 * np.trace(M) * np.eye(len(M)), b_m - B.T @ y)
     return y - X @ dm
 
 
@@ -502,15 +519,20 @@ def main(argv=None):
         if args.with_material:
             if material_jac is None:
                 material_jac = MaterialColumns(problem, T).jacobian(values, shape)
-            g = residual_gradient(jac, covs, with_model, shared_off, values.size)
-            errors = {}
-            for factor in (0.0,) + PRIOR_FACTORS:
-                P = ridge * eye if factor == 0.0 else factor * unit_prior
-                step = joint_solve(F + P, g - P @ values, jac, covs, material_jac, with_model, shared_off)
-                errors[str(factor)] = scored_rmse(values + step, values, observed, spread)
-            row["linear_fit"]["the targets, material fitted too"] = errors
-            print("  linear fit on the targets, material fitted too, prior x " +
-                  ", ".join(f"{k}: {v:.4f}" for k, v in errors.items()), flush=True)
+            blocks = material_blocks(jac, covs, material_jac, None, shared_off, values.size)[:2]
+            row["cramer_rao_material_unknown"] = scored_error(F + ridge * eye, observed, spread, material=blocks)
+            print(f"  Cramer-Rao bound with the material unknown too (no prior) {row['cramer_rao_material_unknown']:.4f}",
+                  flush=True)
+            for name, residuals in ((noise_name, noise_only), ("the targets", with_model)):
+                g = residual_gradient(jac, covs, residuals, shared_off, values.size)
+                errors = {}
+                for factor in (0.0,) + PRIOR_FACTORS:
+                    P = ridge * eye if factor == 0.0 else factor * unit_prior
+                    step = joint_solve(F + P, g - P @ values, jac, covs, material_jac, residuals, shared_off)
+                    errors[str(factor)] = scored_rmse(values + step, values, observed, spread)
+                row["linear_fit"][f"{name}, material fitted too"] = errors
+                print(f"  linear fit on {name}, material fitted too, prior x " +
+                      ", ".join(f"{k}: {v:.4f}" for k, v in errors.items()), flush=True)
         result["rows"].append(row)
     if args.gauss_newton:
         starts = [("the truth", values)]
