@@ -88,7 +88,7 @@ def add_fit_options(p, positive_int, finite_float, iterations):
                         "(default for targets that do not state their material)")
     p.add_argument("--polish", type=int, default=None, metavar="N",
                    help="Adam: the last N iterations as L-BFGS on the height (the material: --polish-material) (default: 60%% "
-                        "of the iterations for targets that do not state their material, else 0)")
+                        "of the last stage's iterations for targets that do not state their material, else 0)")
     p.add_argument("--polish-material", choices=POLISH_MATERIAL, default=None,
                    help="the --polish's material unknowns: held where Adam left them, joint (minimised with "
                         "the height), or auto: joint where --extend-at-snr doubled the fit (default: auto for "
@@ -147,7 +147,7 @@ def config_from_args(args, height_shape, normal_model, scheme, material_known=Tr
     """The FitConfig of the fit command. Targets that do not state their material (a photograph,
     or Mitsuba's own BSDFs) have it recovered: one albedo (per texel with --fit-albedo texel),
     the specular lobe, a dielectric coat's index, the diffuse falloff and, under an environment,
-    its scale; and the last 60% of the iterations become L-BFGS polish (--polish)."""
+    its scale; and the last 60% of the last stage's iterations become L-BFGS polish (--polish)."""
     from dataclasses import replace
     from ._fit.config import FitConfig, parse_schedule
     H, W = height_shape
@@ -181,10 +181,13 @@ def config_from_args(args, height_shape, normal_model, scheme, material_known=Tr
                      fit_falloff=args.fit_falloff or unknown, noise_weight=args.noise_weight, reweigh_at=args.reweigh_at or 0, noise_from=args.noise_from,
                      env_blur=parse_blur(args.env_blur),
                      polish_material=args.polish_material or ("auto" if unknown else FitConfig.polish_material),
-                     polish_iterations=(args.polish if args.polish is not None else
-                                        (3 * args.iterations // 5 if unknown and args.optimizer == "adam" else 0)),
+                     polish_iterations=args.polish or 0,
                      env=replace(FitConfig().env, glossy=args.env_glossy, glossy_samples=args.env_samples,
                                  glossy_kernel=args.env_glossy_kernel))
+    if args.polish is None and unknown and cfg.optimizer == "adam":
+        # 60% of the last stage, which the polish ends (of every iteration, a schedule of several
+        # stages left the last one a single Adam step)
+        cfg = replace(cfg, polish_iterations=3 * cfg.stage_iterations()[-1] // 5)
     if args.reweigh_at is None and environment and cfg.optimizer == "adam" and cfg.backend == "shader":
         cfg = replace(cfg, reweigh_at=env_reweigh_at(cfg, material_known))
     if args.extend_at_snr is not None:

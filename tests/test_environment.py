@@ -482,6 +482,13 @@ def test_fit_defaults_follow_what_the_targets_state(env_targets, tmp_path):
     unknown = cfg(material_known=False, environment=True, mirror=True)
     # 40 iterations: 24 of L-BFGS polish, Adam's 16 with a warm-up of 8: midway 12
     assert (unknown.shared_weight, unknown.loss, unknown.reweigh_at) == (FitConfig.shared_weight, FitConfig.loss, 12)
+    assert unknown.polish_iterations == 24
+    # a schedule of two stages: the polish is 60% of the last (it had been 60% of all 40, which
+    # left the last stage's Adam a single step and the reweighing at 0)
+    args.schedule = "4x8,8x16"
+    staged = cfg(material_known=False, environment=True, mirror=True)
+    assert staged.stage_iterations() == [20, 20] and staged.polish_iterations == 12 and staged.reweigh_at == 4
+    args.schedule = None
     # the budget doubled from the reweighing on where the moving light reads >= 20: the unknown
     # material's fits alone (where it was measured)
     assert (unknown.extend_at_snr, known.extend_at_snr) == (EXTEND_AT_SNR, 0.0)
