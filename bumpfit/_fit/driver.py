@@ -267,12 +267,14 @@ def fit(scene, lights, targets, height_scale, cfg: FitConfig, *, truth=None, T=N
                 reading["pixels"] = 1.0
                 if polish:
                     # the height's low frequencies converge slowly under Adam (its steps do not
-                    # shrink with the curvature): quasi-Newton steps on the height, material held
+                    # shrink with the curvature): quasi-Newton steps on the height, and on the
+                    # material with it where cfg.polish_material says so
                     others = {k: v for k, v in variables.items() if k != "x"}
                     polish_cfg, log_it = replace(cfg, optimizer="lbfgs"), lambda it, *a: record(adam_iters + it, *a)
-                    joint = cfg.polish_material == "joint" or (cfg.polish_material == "auto" and budget.get("extended"))
-                    polished.update(iterations=polish, material="joint" if joint and others else "held")
-                    if joint and others:
+                    joint = bool(others) and (cfg.polish_material == "joint" or
+                                              (cfg.polish_material == "auto" and bool(budget.get("extended"))))
+                    polished.update(iterations=polish, material="joint" if joint else "held")
+                    if joint:
                         # the material with the height: held, the height must absorb what the
                         # material's last error leaves (README: the sunsky's joint polish)
                         x, moved = _run_optimistix(grads, param, polish_cfg, variables["x"], polish, log_it, T, joint=others)

@@ -11,7 +11,6 @@ their light positions reuse one compiled kernel.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, fields, is_dataclass, replace
 
 import drjit as dr
@@ -152,11 +151,6 @@ def pixel_footprints(scene, pixels, T, supersample=1):
 FOOTPRINT_GRID = 4   # pixel_area "slopes": the points a pixel's footprint mean reads, per side
 
 
-def hits_per_side(block):
-    """Sub-samples per side of a pixel of ``block`` (a square number of) sub-samples."""
-    return int(round(math.sqrt(block)))
-
-
 def footprint_grid(supersample):
     """Points per side of a sub-sample's footprint mean: FOOTPRINT_GRID per side of the pixel
     in all, shaded at each of its supersample x supersample sub-samples (at least one)."""
@@ -212,7 +206,7 @@ def view_samples(scene, T, supersample=1, pixel_mask=None, min_view_cos=0.0, nei
                  pixel_id=pixel_id, sub_sample=sub_sample)
     prints = None
     if footprint and pixels.size:
-        prints = pixel_footprints(scene, pixels, T, hits_per_side(n))
+        prints = pixel_footprints(scene, pixels, T, int(supersample))
         dr.make_opaque(prints)
     return ViewSamples(pixels=pixels, hits=lanes, surface_pixels=len(pixels), whole_pixels=whole_count,
                        block=n, neighbours=lane_neighbours(pixels, camera.width, camera.height, T) if neighbours else None,
@@ -516,7 +510,7 @@ class ShaderProblem(Objective):
         hs = view.samples.hits
         if view.samples.footprint is not None and scene.height is not None:
             scene = replace(scene, height=FootprintMean(scene.height, *view.samples.footprint,
-                                                        n=footprint_grid(hits_per_side(view.samples.block))))
+                                                        n=footprint_grid(cfg.supersample)))
         normal, _ = shade_normals(scene, hs, T, cfg.normal_model, cfg.scheme)
         # every lane hits the surface (the background is never here); one evaluation of each
         # term gives both parts of the split
